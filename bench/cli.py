@@ -1,0 +1,45 @@
+"""`bench`: the one console command. Bad arguments: one line on stderr, exit status 2."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from bench.commands import VERBS
+from plant_emulator.errors import SpecError
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """ArgumentParser whose errors are a single line (no usage dump) and exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(prog="bench", description=__doc__)
+    sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=OneLineParser)
+    sub.required = True
+    for verb in VERBS:
+        try:
+            module = importlib.import_module(f"bench.commands.{verb}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"bench.commands.{verb}":
+                continue
+            raise
+        module.add_subparser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except SpecError as exc:
+        sys.stderr.write(f"bench {args.verb}: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write(f"bench {args.verb}: interrupted\n")
+        return 130

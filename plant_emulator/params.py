@@ -1,0 +1,175 @@
+"""The one parameter definition of the plant (../shared/spec/plant-model.md), with units.
+
+Everything numeric about the turbine lives here; kernels receive it packed as a float64 array
+(:meth:`PlantParams.pack`) whose layout is the ``P_*`` index constants below.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plant_emulator.errors import SpecError
+
+CP_POLY = (-0.3015, 1.9004, -4.3520, 4.1121, -1.2969, 0.2954)  # p1..p6, C_p = sum p_k l^(7-k)
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Standard deviations of the additive Gaussian sensor noise (SI units)."""
+
+    u_w_m_s: float = 0.2
+    omega_rad_s: float = 0.05
+    i_l_a: float = 0.01
+    v_l_v: float = 0.05
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.u_w_m_s, self.omega_rad_s, self.i_l_a, self.v_l_v])
+
+
+@dataclass(frozen=True)
+class Quantisation:
+    """Resolution of each bus signal (the DBC scaling), applied offline too so both paths agree."""
+
+    u_w_m_s: float = 0.01
+    omega_rad_s: float = 0.01
+    i_l_a: float = 0.001
+    v_l_v: float = 0.01
+    i_ref_a: float = 0.001
+
+    def measurement_array(self) -> np.ndarray:
+        return np.array([self.u_w_m_s, self.omega_rad_s, self.i_l_a, self.v_l_v])
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Turbine, generator, load, protection and numerics. Nominal values from plant-model.md."""
+
+    # rotor and aerodynamics
+    j_r_kg_m2: float = 2.0
+    r_r_m: float = 0.5
+    l_b_m: float = 1.0
+    b_fr_nms_rad: float = 0.02
+    rho_kg_m3: float = 1.2
+    u_floor_m_s: float = 0.1
+    # generator, rectifier, load (ASSUMED values of the spec)
+    k_t_nm_a: float = 1.0
+    pole_pairs: int = 4
+    l_s_h: float = 1.0e-3
+    r_s_ohm: float = 0.1
+    i_max_a: float = 10.0
+    tau_i_s: float = 5.0e-3
+    # protection
+    omega_trip_rad_s: float = 40.0
+    omega_reset_rad_s: float = 35.0
+    v_trip_v: float = 45.0
+    # numerics
+    dt_plant_s: float = 1.0e-3
+    dt_control_s: float = 1.0e-2
+    omega0_rad_s: float = 1.0
+    i_l0_a: float = 0.0
+    # variation knobs (aging, modelling error, field conditions)
+    cp_amp: float = 1.0
+    tsr_scale: float = 1.0
+    friction: float = 1.0
+    inertia: float = 1.0
+    noise: SensorNoise = field(default_factory=SensorNoise)
+    quant: Quantisation = field(default_factory=Quantisation)
+
+    # ---- derived quantities -------------------------------------------------------------
+    @property
+    def phi_s_wb(self) -> float:
+        """PMSG flux chosen so that E_SDC = K_t omega (energy-consistent)."""
+        return self.k_t_nm_a * math.pi / (3.0 * math.sqrt(6.0) * self.pole_pairs)
+
+    @property
+    def l_dc_h(self) -> float:
+        return 18.0 * self.l_s_h / math.pi**2
+
+    @property
+    def r_dc_ohm(self) -> float:
+        return 18.0 * self.r_s_ohm / math.pi**2
+
+    @property
+    def steps_per_control(self) -> int:
+        n = round(self.dt_control_s / self.dt_plant_s)
+        if n < 1 or abs(n * self.dt_plant_s - self.dt_control_s) > 1e-12:
+            raise SpecError("dt_control_s must be a whole multiple of dt_plant_s")
+        return n
+
+    # ---- knobs --------------------------------------------------------------------------
+    def with_knobs(self, text: str) -> "PlantParams":
+        """Apply ``--plant K=V,...`` (cp_amp, tsr_scale, friction, inertia, or any field name)."""
+        if not text:
+            return self
+        names = {f.name for f in dataclasses.fields(self)} - {"noise", "quant"}
+        changes: dict[str, float] = {}
+        for item in text.split(","):
+            key, sep, value = item.partition("=")
+            key = key.strip()
+            if not sep or not key:
+                raise SpecError(f"plant knob '{item}': expected KEY=VALUE")
+            if key not in names:
+                raise SpecError(f"unknown plant knob '{key}' (knobs: cp_amp, tsr_scale, friction, inertia)")
+            try:
+                number = float(value)
+            except ValueError:
+                raise SpecError(f"plant knob '{key}': '{value}' is not a number") from None
+            if not math.isfinite(number) or number <= 0.0:
+                raise SpecError(f"plant knob '{key}': must be a positive finite number, got {value}")
+            changes[key] = int(number) if key == "pole_pairs" else number
+        return dataclasses.replace(self, **changes)
+
+    def without_noise(self) -> "PlantParams":
+        return dataclasses.replace(self, noise=SensorNoise(0.0, 0.0, 0.0, 0.0))
+
+    # ---- packing for the numba kernels --------------------------------------------------
+    def pack(self) -> np.ndarray:
+        """Float64 array in the ``P_*`` layout, knobs already folded in."""
+        a = np.zeros(P_SIZE)
+        a[P_J] = self.j_r_kg_m2 * self.inertia
+        a[P_R] = self.r_r_m
+        a[P_LB] = self.l_b_m
+        a[P_B] = self.b_fr_nms_rad * self.friction
+        a[P_RHO] = self.rho_kg_m3
+        a[P_UFLOOR] = self.u_floor_m_s
+        a[P_KT] = self.k_t_nm_a
+        a[P_E_K] = 3.0 * math.sqrt(6.0) / math.pi * self.phi_s_wb * self.pole_pairs
+        a[P_X_K] = self.pole_pairs * self.l_dc_h
+        a[P_RDC] = self.r_dc_ohm
+        a[P_RD_K] = 3.0 * self.l_s_h * self.pole_pairs / math.pi
+        a[P_IMAX] = self.i_max_a
+        a[P_TAU] = self.tau_i_s
+        a[P_WTRIP] = self.omega_trip_rad_s
+        a[P_WRESET] = self.omega_reset_rad_s
+        a[P_VTRIP] = self.v_trip_v
+        a[P_CPAMP] = self.cp_amp
+        a[P_TSR] = self.tsr_scale
+        a[P_CPSTAR] = CP_STAR
+        return a
+
+
+def _cp_optimum() -> tuple[float, float]:
+    """lambda* and C_p* of the nominal polynomial (Newton on dC_p/dlambda)."""
+    p = np.array(CP_POLY + (0.0,))
+    dp = np.polyder(p)
+    ddp = np.polyder(dp)
+    lam = 1.25
+    for _ in range(50):
+        lam -= np.polyval(dp, lam) / np.polyval(ddp, lam)
+    return float(lam), float(np.polyval(p, lam))
+
+
+LAMBDA_STAR, CP_STAR = _cp_optimum()
+
+(P_J, P_R, P_LB, P_B, P_RHO, P_UFLOOR, P_KT, P_E_K, P_X_K, P_RDC, P_RD_K, P_IMAX, P_TAU,
+ P_WTRIP, P_WRESET, P_VTRIP, P_CPAMP, P_TSR, P_CPSTAR, P_SIZE) = range(20)
+
+
+def kw2_gain(p: PlantParams | None = None) -> float:
+    """Optimal-torque gain K = rho r^4 l_b C_p* / lambda*^3 of the NOMINAL model [N m s^2/rad^2]."""
+    p = p or PlantParams()
+    return p.rho_kg_m3 * p.r_r_m**4 * p.l_b_m * CP_STAR / LAMBDA_STAR**3
