@@ -1,0 +1,23 @@
+"""The turbine plant: parameters, numba kernels, the stepping object, winds, sensor noise.
+
+Numba's on-disk cache keys a kernel on its own file only, so a kernel that inlines a changed
+kernel from another file would be loaded stale. Unless NUMBA_CACHE_DIR is set, the cache goes to
+a folder named for a hash of every kernel source of the project, before numba is imported.
+"""
+
+import hashlib
+import os
+from pathlib import Path
+
+
+def _kernel_cache_dir() -> str:
+    root = Path(__file__).resolve().parent.parent
+    digest = hashlib.sha256()
+    for pkg in ("plant_emulator", "controller", "learner", "bench"):
+        for path in sorted((root / pkg).glob("*.py")):
+            digest.update(path.read_bytes())
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    return str(base / "vawt-bench" / "numba" / digest.hexdigest()[:16])
+
+
+os.environ.setdefault("NUMBA_CACHE_DIR", _kernel_cache_dir())

@@ -1,0 +1,116 @@
+"""The plant as a plain stepping object (gymnasium-like): reset, then step one control period.
+
+The offline rollout kernel and the CAN emulator node both advance the plant with the same
+kernels (:func:`plant_emulator.kernels.advance` and :func:`~plant_emulator.kernels.measure`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from plant_emulator.kernels import (
+    A_EAERO, A_ECU, A_EELEC, A_EFRIC, A_ESTAR, A_MAXI, A_MAXV, A_MAXW, A_SIZE, F_CMD_TIMEOUT,
+    F_OVERSPEED, F_OVERVOLTAGE, S_FAULTS, S_IL, S_OMEGA, S_PROT, S_SIZE, advance, load_voltage,
+    measure, realised_current,
+)
+from plant_emulator.noise import NoiseStream
+from plant_emulator.params import P_J, PlantParams
+
+FAULT_NAMES = {F_OVERSPEED: "overspeed", F_OVERVOLTAGE: "overvoltage",
+               F_CMD_TIMEOUT: "command_timeout"}
+
+
+def fault_names(bits: int) -> list[str]:
+    return [name for bit, name in FAULT_NAMES.items() if bits & bit]
+
+
+def metrics_from(acc: np.ndarray, state: np.ndarray, p_packed: np.ndarray, duration_s: float,
+                 extra_faults: int = 0) -> dict:
+    """The energy figures of plant-model.md from the accumulators and the final state."""
+    e_star, e_aero, e_elec = acc[A_ESTAR], acc[A_EAERO], acc[A_EELEC]
+    omega = state[S_OMEGA]
+    return {
+        "duration_s": duration_s,
+        "energy_star_J": e_star,
+        "energy_aero_J": e_aero,
+        "energy_elec_J": e_elec,
+        "efficiency_aero": e_aero / e_star if e_star > 0 else 0.0,
+        "efficiency_elec": e_elec / e_star if e_star > 0 else 0.0,
+        "energy_error_J": e_star - e_aero,
+        "ke_end_J": 0.5 * p_packed[P_J] * omega * omega,
+        "energy_friction_J": acc[A_EFRIC],
+        "energy_copper_J": acc[A_ECU],
+        "max_current_A": acc[A_MAXI],
+        "max_voltage_V": acc[A_MAXV],
+        "max_omega_rad_s": acc[A_MAXW],
+        "faults": fault_names(int(state[S_FAULTS]) | extra_faults),
+    }
+
+
+class Plant:
+    """The turbine, PMSG, rectifier and load; one control period per :meth:`step`.
+
+    ``wind`` is U_w [m/s] sampled at the plant step for the whole run (length n*spc + 1).
+    """
+
+    def __init__(self, params: PlantParams, wind: np.ndarray, noise_seed: int = 0):
+        self.params = params
+        self.p = params.pack()
+        self.spc = params.steps_per_control
+        self.wind = np.ascontiguousarray(wind, dtype=float)
+        self.n_ticks = (len(self.wind) - 1) // self.spc
+        self.noise = NoiseStream(noise_seed)
+        self.noise_sd = params.noise.as_array()
+        self.quant = params.quant.measurement_array()
+        self.state = np.zeros(S_SIZE)
+        self.acc = np.zeros(A_SIZE)
+        self.tick = 0
+        self._z = np.zeros(4)
+        self.reset()
+
+    def reset(self) -> np.ndarray:
+        """Initial state (omega_r(0), I_L(0) of the parameters); returns the first measurement."""
+        self.state[:] = 0.0
+        self.state[S_OMEGA] = self.params.omega0_rad_s
+        self.state[S_IL] = self.params.i_l0_a
+        self.acc[:] = 0.0
+        self.tick = 0
+        return self.measure()
+
+    @property
+    def done(self) -> bool:
+        return self.tick >= self.n_ticks
+
+    @property
+    def protection_active(self) -> bool:
+        return self.state[S_PROT] > 0.0
+
+    @property
+    def faults(self) -> int:
+        return int(self.state[S_FAULTS])
+
+    def measure(self) -> np.ndarray:
+        """Sensor readings (U_w, omega_r, I_L, V_L) at the current tick, noisy and quantised."""
+        u = self.wind[self.tick * self.spc]
+        measure(self.state, u, self.noise_sd, self.noise.tick(self.tick), self.quant, self.p,
+                self._z)
+        return self._z.copy()
+
+    def true_signals(self) -> tuple[float, float, float]:
+        """(omega_r [rad/s], I_L [A], V_L [V]) of the true state."""
+        omega = self.state[S_OMEGA]
+        i = realised_current(omega, self.state[S_IL], self.p)
+        return omega, i, load_voltage(omega, i, self.p)
+
+    def step(self, i_ref_a: float) -> np.ndarray:
+        """Hold I_L_ref [A] for one control period; return the next measurement."""
+        if self.done:
+            raise RuntimeError("the wind has ended: reset() the plant")
+        advance(self.state, self.acc, float(i_ref_a), self.wind, self.tick * self.spc, self.spc,
+                self.params.dt_plant_s, self.p)
+        self.tick += 1
+        return self.measure()
+
+    def metrics(self, extra_faults: int = 0) -> dict:
+        return metrics_from(self.acc, self.state, self.p, self.tick * self.params.dt_control_s,
+                            extra_faults)
