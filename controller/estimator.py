@@ -8,9 +8,11 @@ covariance and gain sequence do not depend on the data: filterpy's ``KalmanFilte
 offline and in the CAN controller alike. ``tests/test_estimator.py`` checks the kernel against
 filterpy step by step.
 
-Tuning (per signal, q in unit^2/s^5): U_w 4, I_L 400, V_L 400, omega_r 40. The anemometer is the
-noisiest input (0.2 m/s); with q = 4 the wind-rate estimate has about 0.25 s of lag; see
-docs/estimator.md for the measured errors.
+Tuning (per signal, q in unit^2/s^5): U_w 0.01, omega_r 1, I_L 400, V_L 400, chosen by the RMS
+error of the rate estimates against the true derivatives with default sensor noise (150 s,
+kw2): dU_w/dt 0.056 m/s^2 on the sine wind 10+2 sin(0.2 t) (true RMS 0.28) and 0.089 on
+dryden:seed=2 (true RMS 0.13; its 5 s noise holds make kinks no filter follows); d omega/dt
+0.09 rad/s^2 on both (true RMS 0.97 and 0.24). Larger q (4, 40) doubled those errors.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ E_U, E_DU, E_I, E_V, E_W, E_DW = range(6)
 class EstimatorSettings:
     """Jerk spectral densities q per measured signal (U_w, omega_r, I_L, V_L) and initial sds."""
 
-    q: tuple[float, float, float, float] = (4.0, 40.0, 400.0, 400.0)
+    q: tuple[float, float, float, float] = (0.01, 1.0, 400.0, 400.0)
     rate_sd0: tuple[float, float, float, float] = (2.0, 5.0, 50.0, 50.0)
     acc_sd0: tuple[float, float, float, float] = (5.0, 20.0, 500.0, 500.0)
     max_gain_steps: int = 4000

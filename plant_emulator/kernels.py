@@ -70,14 +70,9 @@ def short_circuit_current(omega: float, p: np.ndarray) -> float:
 
 
 @njit(cache=True, inline="always")
-def realised_current(omega: float, i_state: float, p: np.ndarray) -> float:
-    """The current a resistor R_L >= 0 can draw: the loop's current, at most I_sc."""
-    return min(max(i_state, 0.0), short_circuit_current(omega, p))
-
-
-@njit(cache=True, inline="always")
 def _clamp_sc(i: float, omega: float, p: np.ndarray) -> float:
-    """min(i, I_sc(omega)) without a square root unless the short-circuit limit binds."""
+    """min(i, I_sc(omega)) [A] without a square root unless the short-circuit limit binds
+    (no square root or division on the critical path of the RK stages)."""
     r = p[P_RDC] + p[P_RD_K] * omega
     x = p[P_X_K] * omega
     d = r * r - x * x
@@ -88,6 +83,12 @@ def _clamp_sc(i: float, omega: float, p: np.ndarray) -> float:
 
 
 @njit(cache=True, inline="always")
+def realised_current(omega: float, i_state: float, p: np.ndarray) -> float:
+    """The current a resistor R_L >= 0 can draw: the loop's current, at most I_sc [A]."""
+    return _clamp_sc(max(i_state, 0.0), omega, p)
+
+
+@njit(cache=True, inline="always")
 def _rates(omega: float, i_state: float, i_ref: float, u: float, lam_k: float, p: np.ndarray,
            kw: float, inv_j: float, inv_tau: float):
     """One RK stage: (domega, di, P_aero, P_elec, P_fric, P_cu, I_L, V_L) in SI units.
@@ -95,7 +96,7 @@ def _rates(omega: float, i_state: float, i_ref: float, u: float, lam_k: float, p
     lam_k = r_r / (max(U, floor) tsr_scale), so that lambda / s = omega lam_k; kw = rho r^2 l_b a/s.
     """
     i_target = _clamp_sc(min(max(i_ref, 0.0), p[P_IMAX]), omega, p)
-    i = _clamp_sc(max(i_state, 0.0), omega, p)
+    i = realised_current(omega, i_state, p)
     t_w = kw * u * u * cq_nominal(omega * lam_k)
     t_f = p[P_B] * omega
     t_g = p[P_KT] * i

@@ -1,0 +1,34 @@
+"""`bench simulate`: one offline run of a controller on a wind (plant-model.md metrics)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from bench.commands.common import add_scenario_args, plant_from_args, print_metrics
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("simulate", help="offline run: plant + estimator + policy",
+                                   description=__doc__)
+    add_scenario_args(parser, duration_default=150.0)
+    parser.add_argument("--plot", metavar="FILE.png", help="time-response figure")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from bench.simulator import Scenario
+
+    plant = plant_from_args(args)
+    scenario = Scenario(args.wind, args.duration, plant, seed=args.seed)
+    result = scenario.run(args.controller, record=bool(args.plot))
+    metrics = dict(result.metrics, wind=args.wind, seed=args.seed, noise=args.noise)
+    if args.plot:
+        from bench.plots import time_response
+
+        path = time_response({result.metrics["controller"]: result}, plant, args.plot,
+                             title=f"{args.controller} on {args.wind}")
+        if not args.json:
+            print(f"plot: {path}", file=sys.stderr)
+    print_metrics(metrics, args.json)
+    return 0

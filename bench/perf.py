@@ -1,0 +1,81 @@
+"""Benchmarks behind `bench perf`: compiled rollout speed against the same code uncompiled."""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+ROLLOUT_S = 150.0
+
+
+def _scenario(duration_s: float):
+    from bench.simulator import Scenario
+    from plant_emulator.params import PlantParams
+
+    return Scenario("step:10", duration_s, PlantParams(), seed=1)
+
+
+def _policy():
+    from controller.policies import rbf_policy
+
+    return rbf_policy(np.array([3.0, 3.0, 1.0, 5.0, 5.0, 1.0, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3]))
+
+
+def rollout_timings(runs: int = 25) -> list[float]:
+    """Wall times [s] of warm 150 s rollouts (rbf policy, sensor noise on, plant step 1 ms)."""
+    scenario = _scenario(ROLLOUT_S)
+    policy = _policy()
+    scenario.run(policy)
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        scenario.run(policy)
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def uncompiled_rollout_s(sim_s: float = 1.5) -> float:
+    """Seconds per 150 s rollout of the same code with NUMBA_DISABLE_JIT=1 (pure Python/numpy),
+    measured on a shorter run in a subprocess and scaled linearly."""
+    code = ("import time,bench.perf as p; s=p._scenario(%r); pol=p._policy(); t=time.perf_counter();"
+            " s.run(pol); print(time.perf_counter()-t)" % sim_s)
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=True)
+    return float(out.stdout.strip().splitlines()[-1]) * ROLLOUT_S / sim_s
+
+
+def collect() -> dict:
+    """All figures of `bench perf --json`."""
+    from plant_emulator.params import PlantParams
+
+    times = rollout_timings()
+    median = statistics.median(times)
+    steps = ROLLOUT_S / PlantParams().dt_plant_s
+    python_s = uncompiled_rollout_s()
+    figures = {
+        "rollout_ms_150s": median * 1e3,
+        "rollout_ms_150s_min": min(times) * 1e3,
+        "rollout_runs": len(times),
+        "steps_per_s": steps / median,
+        "python_rollout_ms_150s": python_s * 1e3,
+        "python_steps_per_s": steps / python_s,
+        "speedup_vs_python": python_s / median,
+    }
+    try:
+        from learner.perf import mh_iterations_per_s
+    except ImportError:
+        pass
+    else:
+        figures["mh_iterations_per_s"] = mh_iterations_per_s()
+    return figures
+
+
+def to_json(figures: dict) -> str:
+    return json.dumps(figures)
