@@ -18,10 +18,12 @@ KIND_KW2, KIND_MPPT, KIND_RBF, KIND_RBF_RICH, KIND_TABLE = range(5)
 # kw2: prm = [i_max, K, b_fr, K_t]
 # mppt: prm = [i_max, dI, ticks_per_period, omega_cut_in]; st = [i_ref, dir, p_sum, n, p_prev, has_prev]
 M_IREF, M_DIR, M_PSUM, M_N, M_PPREV, M_HASPREV, M_SIZE = range(7)
-# rbf: prm = [i_max, b, c_00..c_55 (node-major, 36), sigma_1..6, w (6 paper | 36 rich)]
+# rbf: prm = [i_max, b, c_00..c_55 (node-major, 36), sigma_1..6, m (6 inputs x 5), w (6 | 36)]
+# with m[j, i-1] = exp(-(2i - 1) D_j^2 / (2 sigma_j^2)), D_j the centre spacing of input j
 RBF_C0 = 2
 RBF_SIG0 = RBF_C0 + 36
-RBF_W0 = RBF_SIG0 + 6
+RBF_M0 = RBF_SIG0 + 6
+RBF_W0 = RBF_M0 + 30
 # table: prm = [i_max, n_ticks, omega_min, d_omega, n_omega, table (n_ticks x n_omega)]
 TAB_T0 = 5
 
@@ -36,24 +38,30 @@ def rbf_output(prm: np.ndarray, x: np.ndarray, rich: bool) -> float:
     """F(x, theta) = sum_i w_i R_i(x) + b with R_i = sum_j exp(-(x_j - c_ij)^2 / (2 sigma_j^2)).
 
     The rich variant has one weight per node and input: F = sum_ij w_ij exp(...) + b.
+    Two exponentials per input, not six: the centres of input j are equally spaced,
+    c_ij = c_0j + i D_j, so with a = x_j - c_0j and s_j = 1 / (2 sigma_j^2)
+    g_ij = g_(i-1)j exp(2 a D_j s_j) exp(-(2i - 1) D_j^2 s_j); the last factor depends on theta
+    only and is precomputed in prm (RBF_M0). Where that recurrence could overflow or underflow,
+    the six are computed directly.
     """
-    inv = np.empty(6)
-    for j in range(6):
-        s = prm[RBF_SIG0 + j]
-        inv[j] = -0.5 / (s * s)
     f = prm[1]
-    for i in range(6):
-        base = RBF_C0 + 6 * i
-        if rich:
-            for j in range(6):
-                d = x[j] - prm[base + j]
-                f += prm[RBF_W0 + 6 * i + j] * math.exp(d * d * inv[j])
+    for j in range(6):
+        s = 0.5 / (prm[RBF_SIG0 + j] * prm[RBF_SIG0 + j])
+        c0 = prm[RBF_C0 + j]
+        a = x[j] - c0
+        lead = a * a * s
+        grow = 2.0 * a * (prm[RBF_C0 + 6 + j] - c0) * s
+        if lead < 600.0 and abs(grow) < 100.0:
+            e = math.exp(-lead)
+            r = math.exp(grow)
+            for i in range(6):
+                if i > 0:
+                    e = e * r * prm[RBF_M0 + 5 * j + i - 1]
+                f += prm[RBF_W0 + (6 * i + j if rich else i)] * e
         else:
-            r = 0.0
-            for j in range(6):
-                d = x[j] - prm[base + j]
-                r += math.exp(d * d * inv[j])
-            f += prm[RBF_W0 + i] * r
+            for i in range(6):
+                d = x[j] - prm[RBF_C0 + 6 * i + j]
+                f += prm[RBF_W0 + (6 * i + j if rich else i)] * math.exp(-d * d * s)
     return f
 
 

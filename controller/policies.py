@@ -87,7 +87,11 @@ def rbf_policy(theta: np.ndarray, plant: PlantParams | None = None, version: int
     if not np.all(np.isfinite(theta)) or np.any(theta[:6] <= 0.0):
         raise SpecError("theta must be finite with every sigma > 0")
     i_max = (plant or PlantParams()).i_max_a
-    prm = np.concatenate(([i_max, RBF_BIAS_A], rbf_centers().ravel(), theta))
+    centers = rbf_centers()
+    spacing = centers[1] - centers[0]
+    odd = 2.0 * np.arange(1, 6) - 1.0
+    m = np.exp(-odd[None, :] * (spacing**2 / (2.0 * theta[:6] ** 2))[:, None])
+    prm = np.concatenate(([i_max, RBF_BIAS_A], centers.ravel(), theta[:6], m.ravel(), theta[6:]))
     return Policy(name, kind, prm, uses_estimator=True, version=version)
 
 
