@@ -2,7 +2,7 @@
 
 Numba's on-disk cache keys a kernel on its own file only, so a kernel that inlines a changed
 kernel from another file would be loaded stale. Unless NUMBA_CACHE_DIR is set, the cache goes to
-a folder named for a hash of every kernel source of the project, before numba is imported.
+a folder named for a hash of every project module that defines kernels, before numba is imported.
 """
 
 import hashlib
@@ -15,7 +15,9 @@ def _kernel_cache_dir() -> str:
     digest = hashlib.sha256()
     for pkg in ("plant_emulator", "controller", "learner", "bench"):
         for path in sorted((root / pkg).glob("*.py")):
-            digest.update(path.read_bytes())
+            source = path.read_bytes()
+            if b"njit" in source:
+                digest.update(source)
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
     return str(base / "vawt-bench" / "numba" / digest.hexdigest()[:16])
 
