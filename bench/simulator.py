@@ -110,11 +110,6 @@ class Scenario:
         self.quant = self.plant.quant.measurement_array()
         self.estimator = StateEstimator(self.plant)
 
-    @property
-    def wind_ctrl(self) -> np.ndarray:
-        """U_w [m/s] at every control tick (what the oracle plans on)."""
-        return self.u[:: self.spc]
-
     def bind(self, controller: str | ControllerSpec | Policy) -> Policy:
         if isinstance(controller, Policy):
             return controller

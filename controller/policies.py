@@ -143,8 +143,9 @@ class ControllerSpec:
     def name(self) -> str:
         return self.spec.split(":")[0]
 
-    def bind(self, plant: PlantParams, wind_ctrl: np.ndarray | None = None) -> Policy:
-        """Policy for one run; wind_ctrl (U_w [m/s] at every control tick) only for the oracle."""
+    def bind(self, plant: PlantParams, wind: np.ndarray | None = None) -> Policy:
+        """Policy for one run; ``wind`` (U_w [m/s] at every PLANT step, the whole run) is needed
+        only by the oracle."""
         name = self.name
         if name == "kw2":
             return kw2_policy(plant)
@@ -155,9 +156,9 @@ class ControllerSpec:
         if name == "oracle":
             from controller.oracle import oracle_policy
 
-            if wind_ctrl is None:
+            if wind is None:
                 raise SpecError("controller 'oracle' needs the whole wind in advance")
-            return oracle_policy(wind_ctrl, plant)
+            return oracle_policy(wind, plant)
         path = shipped_theta_path() if name == "rlmcmc" else Path(self.spec[4:])
         theta, doc = load_theta(path)
         return rbf_policy(theta, plant, version=int(doc.get("version", 0)),
