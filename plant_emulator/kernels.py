@@ -1,4 +1,4 @@
-"""Numba kernels of the plant: aerodynamics, PMSG/rectifier, current loop, RK4, protection.
+"""Numba kernels of the plant: aerodynamics, PMSG/rectifier, current loop, integrator, protection.
 
 Every function takes the packed parameter array ``p`` (layout in :mod:`plant_emulator.params`).
 The plant state is a small float64 array (``S_*`` layout below) so that the offline rollout
@@ -89,14 +89,13 @@ def realised_current(omega: float, i_state: float, p: np.ndarray) -> float:
 
 
 @njit(cache=True, inline="always")
-def _rates(omega: float, i_state: float, i_ref: float, u: float, lam_k: float, p: np.ndarray,
-           kw: float, inv_j: float, inv_tau: float):
-    """One RK stage: (domega, di, P_aero, P_elec, P_fric, P_cu, I_L, V_L) in SI units.
+def _stage(omega: float, i: float, u: float, lam_k: float, p: np.ndarray, kw: float,
+           inv_j: float):
+    """Rotor rate and powers at one point: (domega/dt, P_aero, P_elec, P_fric, P_cu, V_L), SI.
 
-    lam_k = r_r / (max(U, floor) tsr_scale), so that lambda / s = omega lam_k; kw = rho r^2 l_b a/s.
+    i is the realised current; lam_k = r_r / (max(U, floor) tsr_scale), so lambda / s =
+    omega lam_k; kw = rho r^2 l_b a / s, so T_w = kw U^2 C_q(lambda / s).
     """
-    i_target = _clamp_sc(min(max(i_ref, 0.0), p[P_IMAX]), omega, p)
-    i = realised_current(omega, i_state, p)
     t_w = kw * u * u * cq_nominal(omega * lam_k)
     t_f = p[P_B] * omega
     t_g = p[P_KT] * i
@@ -105,14 +104,20 @@ def _rates(omega: float, i_state: float, i_ref: float, u: float, lam_k: float, p
     domega = (t_w - t_f - t_g) * inv_j
     if omega <= 0.0 and domega < 0.0:
         domega = 0.0
-    di = (i_target - i_state) * inv_tau
-    return domega, di, t_w * omega, p_elec, t_f * omega, t_g * omega - p_elec, i, v
+    return domega, t_w * omega, p_elec, t_f * omega, t_g * omega - p_elec, v
 
 
 @njit(cache=True)
 def advance(state: np.ndarray, acc: np.ndarray, i_ref: float, wind: np.ndarray, k0: int,
             n: int, dt: float, p: np.ndarray) -> None:
-    """Advance the plant n steps of dt [s] from wind index k0 with I_L_ref [A] held (RK4).
+    """Advance the plant n steps of dt [s] from wind index k0 with I_L_ref [A] held.
+
+    Scheme (per step): the current loop is linear, so I_L relaxes exactly,
+    I(t) = I_target + (I_0 - I_target) exp(-t / tau_i), towards the target clamped at the step's
+    start (min(I_ref, I_max, I_sc(omega))); the rotor takes an explicit midpoint step using the
+    current and the wind at mid-step; every energy is integrated with Simpson's rule over the
+    start, mid and end points. Two torque evaluations a step, against RK4's four, with energies
+    within 1e-7 (relative) of RK4 at a quarter of the step (docs/performance.md).
 
     wind[k] is U_w [m/s] at t = k dt (needs k0 + n + 1 samples). Protection runs every step, on
     the state at the start of the step: omega > trip forces I_L_ref = I_max until omega < reset;
@@ -124,60 +129,58 @@ def advance(state: np.ndarray, acc: np.ndarray, i_ref: float, wind: np.ndarray, 
     prot = state[S_PROT]
     faults = int(state[S_FAULTS])
     w_trip, w_reset, v_trip, i_max = p[P_WTRIP], p[P_WRESET], p[P_VTRIP], p[P_IMAX]
-    kstar = p[P_RHO] * p[P_CPSTAR] * p[P_R] * p[P_LB] * dt / 6.0
-    e_star = e_aero = e_elec = e_fric = e_cu = 0.0
-    max_i, max_v, max_w = acc[A_MAXI], acc[A_MAXV], acc[A_MAXW]
-    h2 = 0.5 * dt
-    h6 = dt / 6.0
     kw = p[P_RHO] * p[P_R] * p[P_R] * p[P_LB] * p[P_CPAMP] / p[P_TSR]
     lk = p[P_R] / p[P_TSR]
     uf = p[P_UFLOOR]
     inv_j = 1.0 / p[P_J]
-    inv_tau = 1.0 / p[P_TAU]
+    decay = math.exp(-dt / p[P_TAU])
+    decay_mid = math.exp(-0.5 * dt / p[P_TAU])
+    h2 = 0.5 * dt
+    e_star = e_aero = e_elec = e_fric = e_cu = 0.0
+    max_i, max_v, max_w = acc[A_MAXI], acc[A_MAXV], acc[A_MAXW]
+    u0 = wind[k0]
+    i0 = realised_current(omega, il, p)
+    w0, a0, e0, f0, c0, v0 = _stage(omega, i0, u0, lk / max(u0, uf), p, kw, inv_j)
     for k in range(k0, k0 + n):
         if omega > w_trip:
             prot = 1.0
             faults |= F_OVERSPEED
         elif omega < w_reset:
             prot = 0.0
+        if v0 > v_trip:
+            faults |= F_OVERVOLTAGE
+        max_i = max(max_i, i0)
+        max_v = max(max_v, v0)
+        max_w = max(max_w, omega)
         ir = i_max if prot > 0.0 else i_ref
-        u0 = wind[k]
+        target = _clamp_sc(min(max(ir, 0.0), i_max), omega, p)
         u1 = wind[k + 1]
         um = 0.5 * (u0 + u1)
-        l0 = lk / max(u0, uf)
-        lm = lk / max(um, uf)
-        l1 = lk / max(u1, uf)
-        w1, i1, a1, e1, f1, c1, ii, vv = _rates(omega, il, ir, u0, l0, p, kw, inv_j, inv_tau)
-        if vv > v_trip:
-            faults |= F_OVERVOLTAGE
-        max_i = max(max_i, ii)
-        max_v = max(max_v, vv)
-        max_w = max(max_w, omega)
-        w2, i2, a2, e2, f2, c2, _, _ = _rates(omega + h2 * w1, il + h2 * i1, ir, um, lm, p, kw, inv_j,
-                                          inv_tau)
-        w3, i3, a3, e3, f3, c3, _, _ = _rates(omega + h2 * w2, il + h2 * i2, ir, um, lm, p, kw, inv_j,
-                                          inv_tau)
-        w4, i4, a4, e4, f4, c4, _, _ = _rates(omega + dt * w3, il + dt * i3, ir, u1, l1, p, kw, inv_j,
-                                          inv_tau)
-        omega = max(omega + h6 * (w1 + 2.0 * (w2 + w3) + w4), 0.0)
-        il = il + h6 * (i1 + 2.0 * (i2 + i3) + i4)
-        e_aero += a1 + 2.0 * (a2 + a3) + a4
-        e_elec += e1 + 2.0 * (e2 + e3) + e4
-        e_fric += f1 + 2.0 * (f2 + f3) + f4
-        e_cu += c1 + 2.0 * (c2 + c3) + c4
+        il_mid = target + (il - target) * decay_mid
+        il = target + (il - target) * decay
+        omega_mid = omega + h2 * w0
+        i_mid = realised_current(omega_mid, il_mid, p)
+        wm, am, em, fm, cm, _ = _stage(omega_mid, i_mid, um, lk / max(um, uf), p, kw, inv_j)
+        omega = max(omega + dt * wm, 0.0)
+        i0 = realised_current(omega, il, p)
+        w1, a1, e1, f1, c1, v0 = _stage(omega, i0, u1, lk / max(u1, uf), p, kw, inv_j)
+        e_aero += a0 + 4.0 * am + a1
+        e_elec += e0 + 4.0 * em + e1
+        e_fric += f0 + 4.0 * fm + f1
+        e_cu += c0 + 4.0 * cm + c1
         e_star += u0 * u0 * u0 + 4.0 * um * um * um + u1 * u1 * u1
-    i_end = realised_current(omega, il, p)
-    v_end = load_voltage(omega, i_end, p)
-    if v_end > v_trip:
+        w0, a0, e0, f0, c0, u0 = w1, a1, e1, f1, c1, u1
+    if v0 > v_trip:
         faults |= F_OVERVOLTAGE
-    acc[A_MAXI] = max(max_i, i_end)
-    acc[A_MAXV] = max(max_v, v_end)
+    h6 = dt / 6.0
+    acc[A_MAXI] = max(max_i, i0)
+    acc[A_MAXV] = max(max_v, v0)
     acc[A_MAXW] = max(max_w, omega)
     acc[A_EAERO] += h6 * e_aero
     acc[A_EELEC] += h6 * e_elec
     acc[A_EFRIC] += h6 * e_fric
     acc[A_ECU] += h6 * e_cu
-    acc[A_ESTAR] += kstar * e_star
+    acc[A_ESTAR] += h6 * p[P_RHO] * p[P_CPSTAR] * p[P_R] * p[P_LB] * e_star
     state[S_OMEGA] = omega
     state[S_IL] = il
     state[S_PROT] = prot
