@@ -22,7 +22,7 @@ Model inside the DP (the plant's own kernels of :mod:`plant_emulator.kernels`, n
 The backward pass gives V[k, omega] and the argmax I_L_ref at every node with the flag clear,
 the time-indexed feedback table of :data:`controller.kernels.KIND_TABLE` (nodes 0 .. omega_trip;
 above it the protection overrides the command). The closed-loop simulator follows that table at
-the measured omega with the real plant (5 ms current lag, RK4 at 1 ms, the 1 mA command quantum),
+the measured omega with the real plant (5 ms current lag, 1 ms plant step, the 1 mA command quantum),
 so reported oracle figures are the real plant's. Measured (noise off): the closed loop gets the
 DP's value within 3e-5 on the paper's 150 s winds and 5e-5 on 600 s Dryden/Kaimal winds, so the
 table needs no lag correction.

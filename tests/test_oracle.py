@@ -72,7 +72,7 @@ def test_oracle_beats_kw2_and_kw2_reaches_98_5_percent(paper_runs, spec):
 
 @pytest.mark.parametrize("spec", PAPER_WINDS)
 def test_dp_value_equals_the_closed_loop(paper_runs, spec):
-    """The real plant (5 ms current lag, RK4 at 1 ms) following the table gets what the DP says."""
+    """The real plant (5 ms current lag, 1 ms plant step) following the table gets what the DP says."""
     _, sol, oracle, _ = paper_runs[spec]
     assert abs(total(oracle.metrics) / sol.value_J - 1.0) < 2e-4  # measured <= 2.7e-5
 
