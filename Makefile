@@ -18,7 +18,8 @@ run: $(STAMP)
 	$(BIN)/bench main --out out/main
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -m "not vcan"
+	$(BIN)/bench vcan test -- -q
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
