@@ -27,7 +27,8 @@ RBF_RANGES = ((4.66, 11.31), (-8.33, 8.32), (0.83, 9.13), (3.32, 36.52), (5.0, 3
               (-4.998, 4.992))
 THETA_S0 = np.array([20.0] * 6 + [1.0] * 6)
 DATA_DIR = Path(__file__).parent / "data"
-POLICY_IDS = {"kw2": 1, "mppt1": 2, "mppt2": 3, "rbf-paper": 4, "rbf-rich": 5, "oracle": 6}
+POLICY_IDS = {"kw2": 1, "mppt1": 2, "mppt2": 3, "rbf-paper": 4, "rbf-rich": 5, "oracle": 6,
+              "rlmcmc": 7}
 
 
 @dataclass

@@ -1,0 +1,123 @@
+"""Which CAN bus the bench uses: resolved in this one place (python-can's own order, plus ours).
+
+Order (first that applies wins):
+
+1. explicit ``--interface`` / ``--channel`` arguments;
+2. python-can's own configuration (``CAN_INTERFACE`` / ``CAN_CHANNEL`` environment, ``~/.canrc``,
+   ``can.ini``; :func:`can.util.load_config`);
+3. SocketCAN ``vcan0`` when that interface exists on this machine;
+4. python-can's ``virtual`` interface (all nodes as threads of one process), announced by one
+   notice line on stderr.
+
+``udp_multicast`` is refused: it sends to a multicast group over the default route, that is, off
+this machine (../shared/spec/bus.md).
+
+A ``virtual`` bus only connects Bus objects of one process, so :attr:`BusConfig.threads` says the
+nodes must run as threads; any other interface gets separate OS processes by default.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from plant_emulator.errors import SpecError
+
+REFUSED = {"udp_multicast": "sends off this machine over the default route (use 'virtual', or "
+                            "'socketcan' with vcan0)"}
+_virtual_ids = itertools.count(1)
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """A resolved bus: python-can interface name, channel, extra kwargs, and how it was chosen."""
+
+    interface: str
+    channel: str
+    source: str  # "arguments", "python-can config", "vcan0 present", "fallback"
+    notice: str | None = None
+    kwargs: dict = field(default_factory=dict, hash=False, compare=False)
+
+    @property
+    def threads(self) -> bool:
+        """True when the nodes must share one process (python-can's in-process virtual bus)."""
+        return self.interface == "virtual"
+
+    def describe(self) -> str:
+        return f"{self.interface}:{self.channel}"
+
+    def as_json(self) -> dict:
+        return {"interface": self.interface, "channel": self.channel, "source": self.source}
+
+    def open(self, **kwargs):
+        """A new python-can Bus on this configuration (one per node: one Notifier per Bus)."""
+        import can
+
+        options = dict(self.kwargs, **kwargs)
+        try:
+            return can.Bus(interface=self.interface, channel=self.channel, **options)
+        except (can.CanError, OSError, ImportError, ValueError) as exc:
+            raise SpecError(f"cannot open CAN bus {self.describe()}: {exc} (for SocketCAN: "
+                            "`bench vcan up`; or pass --interface virtual)") from None
+
+
+def vcan0_present() -> bool:
+    return Path("/sys/class/net/vcan0").exists()
+
+
+def _check(interface: str) -> None:
+    if interface in REFUSED:
+        raise SpecError(f"CAN interface '{interface}' is refused: {REFUSED[interface]}")
+    import can
+
+    if interface not in can.VALID_INTERFACES:
+        raise SpecError(f"unknown CAN interface '{interface}' (python-can knows: "
+                        f"{', '.join(sorted(can.VALID_INTERFACES))})")
+
+
+def _fresh_virtual_channel() -> str:
+    """A channel private to this run, so parallel runs in one process never hear each other."""
+    return f"vawt-{os.getpid()}-{next(_virtual_ids)}"
+
+
+def resolve_bus(interface: str | None = None, channel: str | None = None) -> BusConfig:
+    """The bus to use; see the module docstring for the order. Raises SpecError on a bad choice."""
+    if interface:
+        _check(interface)
+        if not channel:
+            channel = ("vcan0" if interface == "socketcan" else
+                       _fresh_virtual_channel() if interface == "virtual" else None)
+            if channel is None:
+                raise SpecError(f"--interface {interface} needs --channel")
+        return BusConfig(interface, str(channel), "arguments")
+    config = _python_can_config(channel)
+    if config is not None:
+        _check(config["interface"])
+        extra = {k: v for k, v in config.items() if k not in ("interface", "channel")}
+        chan = config.get("channel") or ("vcan0" if config["interface"] == "socketcan" else
+                                          _fresh_virtual_channel())
+        return BusConfig(config["interface"], str(chan), "python-can config", kwargs=extra)
+    if vcan0_present():
+        return BusConfig("socketcan", channel or "vcan0", "vcan0 present")
+    chan = channel or _fresh_virtual_channel()
+    return BusConfig("virtual", chan, "fallback",
+                     notice="bench: no SocketCAN vcan0 here; using python-can's 'virtual' bus "
+                            "with all nodes as threads of this process")
+
+
+def _python_can_config(channel: str | None) -> dict | None:
+    """python-can's own configuration (environment, ~/.canrc, can.ini), or None if there is none."""
+    import can
+    import can.util
+
+    given = {"channel": channel} if channel else {}
+    try:
+        config = can.util.load_config(config=given)
+    except (can.CanInterfaceNotImplementedError, ValueError, KeyError):
+        return None
+    if not config.get("interface"):
+        return None
+    # only bitrate-like options travel on; python-can adds defaults we do not want to pass twice
+    return {k: v for k, v in config.items() if v is not None}

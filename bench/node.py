@@ -1,0 +1,162 @@
+"""One base class for every process on the bench bus: it owns the bus, the Notifier and the cycle.
+
+The plant emulator (plant_emulator/node.py), the controller (controller/node.py), the recorder
+(bench/recorder.py) and the test fault injector supply only what differs. The API a subclass sees
+is deliberately small:
+
+Class attributes
+    ``role``      short name used in reports ("plant", "controller", "recorder", ...).
+    ``consumes``  DBC message names this node decodes; valid frames of these reach
+                  :meth:`on_frame`; other known frames are ignored, unknown or invalid ones are
+                  counted by reason in ``self.decoder.rejects``. ``None`` = every DBC message.
+
+Hooks (override what you need)
+    ``on_raw(msg)``                  every frame as received, before validation (the recorder).
+    ``on_frame(name, signals, msg)`` a validated frame of ``consumes`` (Notifier thread).
+    ``main()``                       the node's own cycle, run in the thread that calls
+                                     :meth:`run`; return when done or when ``self.stopping``
+                                     is set. Default: wait until stopped.
+    ``result()``                     a JSON-able dict merged into :meth:`report` at the end.
+
+Provided
+    ``send(name, values)``  encode (strict, counter, CRC) and send; counts ``frames_sent``.
+    ``send_raw(msg)``       send a prepared can.Message (fault injection).
+    ``start()`` / ``stop()`` / ``run()``  open the bus and Notifier / ask the node to stop / start,
+                  main, close. A node may be stopped from any thread (``stop()`` sets
+                  ``stopping``); ``started`` is set once the bus is open.
+    ``report()``            frames_sent, frames_received, frames_rejected (+ by reason), result().
+
+One Bus object per node (python-can allows one active Notifier per bus). Listener exceptions are
+caught and counted (``listener_errors``): nothing a peer sends crashes a node.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+
+import can
+
+from bench.bus import BusConfig
+from bench.codec import Decoder, Encoder
+
+
+class Node(can.Listener):
+    role = "node"
+    consumes: frozenset[str] | None = frozenset()
+
+    def __init__(self, bus: BusConfig):
+        self.bus_config = bus
+        self.encoder = Encoder()
+        self.decoder = Decoder(self.consumes)
+        self.stopping = threading.Event()
+        self.started = threading.Event()
+        self.frames_sent = 0
+        self.send_errors = 0
+        self.listener_errors = 0
+        self.extra_rejects: Counter[str] = Counter()
+        self._bus: can.BusABC | None = None
+        self._notifier: can.Notifier | None = None
+        self._send_lock = threading.Lock()
+
+    # ---- life cycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        self._bus = self.bus_config.open()
+        self._notifier = can.Notifier(self._bus, [self], timeout=0.05)
+
+    def stop(self) -> None:
+        """Stop the node (idempotent, from any thread); the bus closes once main() returns."""
+        self.stopping.set()
+
+    def close(self) -> None:
+        if self._notifier is not None:
+            self._notifier.stop(timeout=1.0)
+            self._notifier = None
+        if self._bus is not None:
+            self._bus.shutdown()
+            self._bus = None
+
+    def run(self) -> dict:
+        """start(), main(), close(); returns report()."""
+        self.start()
+        self.started.set()
+        try:
+            self.main()
+        finally:
+            self.stopping.set()
+            self.close()
+        return self.report()
+
+    def main(self) -> None:
+        self.stopping.wait()
+
+    # ---- frames --------------------------------------------------------------------------------
+    def on_message_received(self, msg: can.Message) -> None:  # can.Listener API
+        try:
+            self.on_raw(msg)
+            decoded = self.decoder.decode(msg)
+            if decoded is not None:
+                self.on_frame(decoded[0], decoded[1], msg)
+        except Exception:  # noqa: BLE001 - a peer must never crash a node
+            self.listener_errors += 1
+
+    def on_error(self, exc: Exception) -> bool:  # can.Listener API: True keeps the Notifier alive
+        self.listener_errors += 1
+        time.sleep(0.001)  # a failing bus.recv() must not spin the CPU
+        return not self.stopping.is_set()
+
+    def on_raw(self, msg: can.Message) -> None:
+        pass
+
+    def on_frame(self, name: str, signals: dict, msg: can.Message) -> None:
+        pass
+
+    def send(self, name: str, values: dict) -> None:
+        self.send_raw(self.encoder.encode(name, values))
+
+    def send_raw(self, msg: can.Message) -> None:
+        bus = self._bus
+        if bus is None:
+            return
+        try:
+            with self._send_lock:
+                bus.send(msg)
+            self.frames_sent += 1
+        except can.CanError:
+            self.send_errors += 1
+
+    # ---- reporting -----------------------------------------------------------------------------
+    def reject(self, reason: str) -> None:
+        """Count a frame that passed the codec but the node refused (e.g. ``stale_tick``)."""
+        self.extra_rejects[reason] += 1
+
+    def result(self) -> dict:
+        return {}
+
+    def report(self) -> dict:
+        by_reason = Counter(self.decoder.rejects)
+        by_reason.update(self.extra_rejects)
+        return {
+            "role": self.role,
+            "frames_sent": self.frames_sent,
+            "frames_received": self.decoder.received,
+            "frames_rejected": sum(by_reason.values()),
+            "frames_rejected_by_reason": dict(by_reason),
+            "listener_errors": self.listener_errors,
+            "send_errors": self.send_errors,
+            **self.result(),
+        }
+
+
+def sleep_until(t_wall: float) -> None:
+    """Sleep until perf_counter() >= t_wall: coarse sleep, then a short spin (sub-ms accuracy)."""
+    while True:
+        left = t_wall - time.perf_counter()
+        if left <= 0:
+            return
+        if left > 0.0015:
+            time.sleep(left - 0.001)
+        elif left > 0.0002:
+            time.sleep(0)
+        # else: spin

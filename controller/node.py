@@ -1,0 +1,166 @@
+"""The controller on the bus: a thin shell around :class:`controller.runtime.ControllerRuntime`.
+
+It collects PlantMeasA and PlantMeasB of a tick; when that tick's PlantStatus arrives (the plant
+sends it last) it runs one ControllerRuntime step (estimator + policy + command quantum) and sends
+CtrlCommand (I_L_ref, TickEcho = the tick) and, every ``status_every`` ticks (100 ms), CtrlStatus
+(estimated dU_w/dt and d omega_r/dt, policy id, parameter version, health). It stops when the
+plant reports PlantMode DONE.
+
+Parameter transfer: ParamHeader + ParamData frames are assembled by
+:class:`bench.codec.ParamAssembler` (sequence, CRC-32, version > running version, bounds); a
+whole valid block becomes the policy (``ControllerRuntime.set_policy``) just before the next
+control step, in the same thread, so never during one. A rejected block leaves the running theta
+untouched and sets the PARAM_REJECTED health bit until the next accepted block; CtrlStatus always
+reports the version that runs.
+
+Stale measurements (realtime plants only, PlantStatus.TimingMode = 0): when no complete
+measurement arrived for ``stale_s`` (50 ms) of wall clock the node holds its last output, repeats
+it every period with the last TickEcho, and sets the MEAS_STALE and HOLDING health bits; the next
+complete tick clears them. In lockstep, simulated time stops with the plant, so nothing goes stale.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from bench.bus import BusConfig
+from bench.codec import (
+    H_EST_SATURATED, H_HOLDING, H_MEAS_STALE, H_PARAM_LOADING, H_PARAM_REJECTED, MODE_DONE,
+    ParamAssembler, database,
+)
+from bench.node import Node
+from controller.policies import rbf_policy
+from controller.runtime import ControllerRuntime
+from plant_emulator.errors import SpecError
+
+
+class ControllerNode(Node):
+    role = "controller"
+    consumes = frozenset({"PlantMeasA", "PlantMeasB", "PlantStatus", "ParamHeader", "ParamData"})
+
+    def __init__(self, bus: BusConfig, runtime: ControllerRuntime, status_every: int = 10,
+                 stale_s: float = 0.05):
+        super().__init__(bus)
+        self.runtime = runtime
+        self.status_every = status_every
+        self.stale_s = stale_s
+        self.assembler = ParamAssembler()
+        self._pending_block = None
+        self._a = (-1, 0.0, 0.0)
+        self._b = (-1, 0.0, 0.0)
+        self._z = np.zeros(4)
+        self._last_tick = -1
+        self._t_meas = time.perf_counter()
+        self._realtime = False
+        self._lock = threading.Lock()
+        self.steps = 0
+        self.incomplete_ticks = 0
+        self.stale_events = 0
+        self.held_commands = 0
+        self.param_rejected = False
+        self.params_applied = 0
+        self.health = 0
+        s = database().get_message_by_name("CtrlStatus").get_signal_by_name("dU_w_dt")
+        self._rate_lim = (float(s.minimum), float(s.maximum))
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        scratch = ControllerRuntime(self.runtime.policy, self.runtime.plant)
+        scratch.step(np.array([8.0, 10.0, 2.0, 10.0]))
+
+    # ---- frames in -----------------------------------------------------------------------------
+    def on_frame(self, name: str, s: dict, msg) -> None:
+        if name == "PlantMeasA":
+            self._a = (s["MeasA_Tick16"], s["U_w"], s["Omega_r"])
+        elif name == "PlantMeasB":
+            self._b = (s["MeasB_Tick16"], s["I_L"], s["V_L"])
+        elif name == "PlantStatus":
+            self._on_status(s)
+        else:
+            before = sum(self.assembler.rejects.values())
+            block = self.assembler.feed(name, s, self.runtime.policy.version)
+            if block is not None:
+                self._pending_block = block
+            elif sum(self.assembler.rejects.values()) > before:
+                self.param_rejected = True
+
+    def _on_status(self, s: dict) -> None:
+        if s["PlantMode"] == MODE_DONE:
+            self.stop()
+            return
+        self._realtime = s["TimingMode"] == 0
+        tick = s["Tick"]
+        t16 = tick & 0xFFFF
+        a, b = self._a, self._b
+        if a[0] != t16 or b[0] != t16 or tick <= self._last_tick:
+            self.incomplete_ticks += 1
+            return
+        with self._lock:
+            self._apply_pending_block()
+            z = self._z
+            z[0], z[1], z[2], z[3] = a[1], a[2], b[1], b[2]
+            i_ref = self.runtime.step(z)
+            self._last_tick = tick
+            self._t_meas = time.perf_counter()
+            self.health &= ~(H_MEAS_STALE | H_HOLDING)
+            self.steps += 1
+            self.send("CtrlCommand", {"I_L_ref": i_ref, "TickEcho": tick})
+            if self.steps % self.status_every == 1 or self.status_every == 1:
+                self._send_status()
+
+    def _apply_pending_block(self) -> None:
+        block, self._pending_block = self._pending_block, None
+        if block is None:
+            return
+        try:
+            policy = rbf_policy(np.array(block.theta), self.runtime.plant, version=block.version,
+                                name=block.policy)
+        except SpecError:
+            self.param_rejected = True
+            return
+        self.runtime.set_policy(policy)
+        self.params_applied += 1
+        self.param_rejected = False
+
+    def _send_status(self) -> None:
+        est = self.runtime.estimates
+        lo, hi = self._rate_lim
+        du, dw = float(est[1]), float(est[5])
+        health = self.health & (H_MEAS_STALE | H_HOLDING)
+        if not (lo <= du <= hi and lo <= dw <= hi):
+            health |= H_EST_SATURATED
+        if self.param_rejected:
+            health |= H_PARAM_REJECTED
+        if self.assembler.loading:
+            health |= H_PARAM_LOADING
+        pol = self.runtime.policy
+        self.send("CtrlStatus", {"PolicyId": pol.policy_id & 0xF, "Health": health,
+                                 "dU_w_dt": min(max(du, lo), hi), "dOmega_r_dt": min(max(dw, lo), hi),
+                                 "ParamVersion": int(pol.version) & 0xFFFF})
+
+    # ---- the cycle: stale-measurement watch (realtime plants) ---------------------------------------
+    def main(self) -> None:
+        period = self.runtime.plant.dt_control_s
+        while not self.stopping.wait(period):
+            if not self._realtime or self._last_tick < 0:
+                continue
+            with self._lock:
+                if time.perf_counter() - self._t_meas > self.stale_s:
+                    if not self.health & H_MEAS_STALE:
+                        self.stale_events += 1
+                    self.health |= H_MEAS_STALE | H_HOLDING
+                    self.held_commands += 1
+                    self.send("CtrlCommand", {"I_L_ref": self.runtime.last_i_ref,
+                                              "TickEcho": self._last_tick})
+                    self._send_status()
+
+    def result(self) -> dict:
+        pol = self.runtime.policy
+        return {"steps": self.steps, "incomplete_ticks": self.incomplete_ticks,
+                "stale_events": self.stale_events, "held_commands": self.held_commands,
+                "params_applied": self.params_applied,
+                "param_rejects": dict(self.assembler.rejects),
+                "policy": pol.name, "policy_id": pol.policy_id, "param_version": int(pol.version)}

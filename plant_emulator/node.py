@@ -1,0 +1,324 @@
+"""The plant emulator on the bus: a thin shell around :class:`plant_emulator.plant.Plant`.
+
+Per control tick k (10 ms of simulated time, 10 plant steps of 1 ms inside ``Plant.step``) the node
+publishes PlantMeasA, PlantMeasB (the noisy, quantised z_k, saturated to the DBC ranges) and
+PlantStatus (mode, faults, tick k), then advances the plant one period with the command it holds.
+
+Timing modes (bus.md):
+
+* lockstep: after publishing z_k the node waits (wall clock, at most ``timeout_s``) for a valid
+  CtrlCommand whose TickEcho is k; then it steps (in the Notifier thread that received the
+  command, so a tick costs one round trip and no extra thread hand-off). A wait that times out is counted
+  (``command_timeouts``) and the plant steps with the held command. Simulated time never waits
+  for the wall clock, so a run is as fast as the round trip, with the offline simulator's numbers.
+* realtime: period k+1 starts at t0 + (k+1) 10 ms of wall clock and the node never waits; at that
+  boundary it integrates period k with the newest valid command (TickEcho > the last applied one),
+  then publishes z_{k+1}. A command for tick k that is not there by then is a deadline miss (the
+  held command is used). Latency = reception of the command for k - publication of z_k.
+
+Safe state (decision): after ``SAFE_AFTER_TICKS`` = 10 consecutive periods (100 ms simulated)
+without a valid command the plant applies its own load law, the nominal K omega^2 law (kw2) on its
+OWN measured omega_r (the z it just published), clipped to [0, I_max], raises F_CMD_TIMEOUT in
+PlantStatus.Faults and reports PlantMode SAFE_LAW; the first valid command answering the current
+tick (lockstep) or newer than the last applied one (realtime) resumes the controller's commands
+and clears the bit (the run's fault list keeps ``command_timeout``). In lockstep safe mode the
+node waits only ``safe_wait_s`` per tick until any valid command shows the controller is back.
+The protection of plant-model.md (overspeed, I_max and I_sc clamps) runs inside Plant.step.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from bench.bus import BusConfig
+from bench.codec import (
+    MODE_CONTROLLER, MODE_DONE, MODE_INIT, MODE_PROTECTION, MODE_SAFE_LAW, MODE_STOPPED, database,
+)
+from bench.node import Node, sleep_until
+from plant_emulator.kernels import F_CMD_TIMEOUT
+from plant_emulator.params import PlantParams, kw2_gain
+from plant_emulator.plant import Plant
+
+SAFE_AFTER_TICKS = 10
+
+
+def safe_current_a(omega_meas_rad_s: float, params: PlantParams) -> float:
+    """The plant's built-in load law: I = (K omega^2 - b_fr omega) / K_t, nominal K, in [0, I_max]."""
+    nominal = PlantParams()
+    w = omega_meas_rad_s
+    i = (kw2_gain(nominal) * w * w - nominal.b_fr_nms_rad * w) / nominal.k_t_nm_a
+    return min(max(i, 0.0), params.i_max_a)
+
+
+def _limits(msg_name: str, signal: str) -> tuple[float, float]:
+    s = database().get_message_by_name(msg_name).get_signal_by_name(signal)
+    return float(s.minimum), float(s.maximum)
+
+
+class PlantNode(Node):
+    role = "plant"
+    consumes = frozenset({"CtrlCommand", "CtrlStatus"})
+
+    def __init__(self, bus: BusConfig, plant: Plant, mode: str = "lockstep",
+                 timeout_s: float = 0.25, safe_wait_s: float = 0.01,
+                 tick_hook: Callable[[int], None] | None = None):
+        super().__init__(bus)
+        if mode not in ("lockstep", "realtime"):
+            raise ValueError(f"mode must be lockstep or realtime, got {mode}")
+        self.plant = plant
+        self.mode = mode
+        self.timeout_s = timeout_s
+        self.safe_wait_s = safe_wait_s
+        self.tick_hook = tick_hook
+        self.period_s = plant.params.dt_control_s
+        self._lock = threading.Lock()
+        self._event = threading.Event()
+        self._waiting = -1        # lockstep: tick whose command we wait for
+        self._z = np.zeros(4)
+        self._i_ref = 0.0
+        self._missed = 0
+        self._alive = False       # any valid command since the last check
+        self._last_echo = -1      # realtime: newest applied TickEcho
+        self._pending: tuple[int, float] | None = None  # realtime: newest received (echo, I_ref)
+        n_ring = 4096
+        self._t_pub = np.zeros(n_ring)
+        self._ring = n_ring - 1
+        self.latencies_s: list[float] = []
+        self.command_timeouts = 0
+        self.deadline_misses = 0
+        self.commands_applied = 0
+        self.applied_ticks = 0     # ticks stepped with a command answering that very tick
+        self.safe_law_ticks = 0
+        self.safe_entries = 0
+        self.safe_exits = 0
+        self.first_safe_tick: int | None = None
+        self.last_command_tick = -1
+        self.overruns = 0
+        self.run_wall_s = 0.0
+        self.ever_safe = False
+        self.safe = False
+        self.controller_status: dict | None = None
+        self._lim = {sig: _limits(msg, sig) for msg, sig in (
+            ("PlantMeasA", "U_w"), ("PlantMeasA", "Omega_r"), ("PlantMeasB", "I_L"),
+            ("PlantMeasB", "V_L"))}
+        self._timing = 1 if mode == "lockstep" else 0
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile / load the numba kernels before the first tick (not on the clock)."""
+        p = Plant(self.plant.params, self.plant.wind[: self.plant.spc + 1], 0)
+        p.step(0.0)
+        self.encoder.encode("PlantMeasA", {"U_w": 0.0, "Omega_r": 0.0, "MeasA_Tick16": 0},
+                            counter=0)
+
+    # ---- frames in -----------------------------------------------------------------------------
+    def on_frame(self, name: str, signals: dict, msg) -> None:
+        if name == "CtrlStatus":
+            self.controller_status = signals
+            return
+        echo = signals["TickEcho"]
+        now = time.perf_counter()
+        with self._lock:
+            self._alive = True
+            if self.mode == "lockstep":
+                if echo == self._waiting and echo >= 0:
+                    self._finish_tick(signals["I_L_ref"])
+                else:
+                    self.reject("stale_tick")
+            else:
+                newest = self._pending[0] if self._pending else self._last_echo
+                if newest < echo <= self.plant.tick:
+                    self._pending = (echo, signals["I_L_ref"])
+                    self.latencies_s.append(now - self._t_pub[echo & self._ring])
+                elif echo != newest:
+                    self.reject("stale_tick")
+
+    # ---- frames out ----------------------------------------------------------------------------
+    def _publish(self, z: np.ndarray, tick: int, mode: int) -> None:
+        lim = self._lim
+        t16 = tick & 0xFFFF
+        self.send("PlantMeasA", {"U_w": _clip(z[0], lim["U_w"]),
+                                 "Omega_r": _clip(z[1], lim["Omega_r"]), "MeasA_Tick16": t16})
+        self.send("PlantMeasB", {"I_L": _clip(z[2], lim["I_L"]), "V_L": _clip(z[3], lim["V_L"]),
+                                 "MeasB_Tick16": t16})
+        self._send_status(tick, mode)
+
+    def _send_status(self, tick: int, mode: int) -> None:
+        faults = self.plant.faults | (F_CMD_TIMEOUT if self.safe else 0)
+        self.send("PlantStatus", {"PlantMode": mode, "Faults": faults & 0x7, "Tick": tick,
+                                  "TimingMode": self._timing})
+
+    def _mode(self, tick: int) -> int:
+        if self.plant.protection_active:
+            return MODE_PROTECTION
+        if self.safe:
+            return MODE_SAFE_LAW
+        return MODE_INIT if self.commands_applied == 0 else MODE_CONTROLLER
+
+    def _enter_safe(self, tick: int) -> None:
+        if not self.safe:
+            self.safe = True
+            self.ever_safe = True
+            self.safe_entries += 1
+            if self.first_safe_tick is None:
+                self.first_safe_tick = tick
+
+    def _leave_safe(self) -> None:
+        if self.safe:
+            self.safe = False
+            self.safe_exits += 1
+
+    # ---- the cycle -----------------------------------------------------------------------------
+    def main(self) -> None:
+        t0 = time.perf_counter()
+        if self.mode == "lockstep":
+            self._run_lockstep()
+        else:
+            self._run_realtime()
+        self.run_wall_s = time.perf_counter() - t0
+        mode = MODE_DONE if self.plant.done else MODE_STOPPED
+        for _ in range(2):  # the controller stops on DONE; twice in case one frame is lost
+            self._send_status(self.plant.tick, mode)
+
+    def _run_lockstep(self) -> None:
+        """Ticks advance in the Notifier thread as soon as the command arrives (one thread
+        hand-off less per tick); this thread only applies the timeouts."""
+        with self._lock:
+            self._z = self.plant.measure()
+            self._i_ref = 0.0
+            self._missed = 0
+            self._begin_tick()
+        while not self.stopping.is_set():
+            with self._lock:
+                if self.plant.done:
+                    return
+                k = self._waiting
+                wait = self.safe_wait_s if (self.safe and not self._probe) else self.timeout_s
+                left = self._t_pub_k + wait - time.perf_counter()
+            if left > 0:
+                self._event.wait(left)  # set at the end of every tick, or by stop()
+                self._event.clear()
+                continue
+            with self._lock:
+                if self._waiting == k and not self.plant.done:
+                    self._finish_tick(None)
+
+    def _begin_tick(self) -> None:
+        """Publish z_k and wait for its command (lock held)."""
+        k = self.plant.tick
+        if self.tick_hook is not None:
+            self.tick_hook(k)
+        self._waiting = k
+        self._alive = False
+        self._t_pub_k = time.perf_counter()
+        self._publish(self._z, k, self._mode(k))
+
+    def _finish_tick(self, i_ref: float | None) -> None:
+        """Step the plant with the tick's command, or after a timeout (i_ref None); lock held."""
+        k = self._waiting
+        self._waiting = -1
+        if i_ref is not None:
+            self._i_ref = i_ref
+            self.latencies_s.append(time.perf_counter() - self._t_pub_k)
+            self.commands_applied += 1
+            self.applied_ticks += 1
+            self.last_command_tick = k
+            self._missed = 0
+            self._leave_safe()
+            self._probe = False
+        else:
+            self.command_timeouts += 1
+            self._missed += 1
+            if self._missed >= SAFE_AFTER_TICKS:
+                self._enter_safe(k)
+            self._probe = self._alive  # the controller is back: wait a full timeout next tick
+        i = self._i_ref
+        if self.safe:
+            i = safe_current_a(self._z[1], self.plant.params)
+            self.safe_law_ticks += 1
+        self._z = self.plant.step(i)
+        if not self.plant.done and not self.stopping.is_set():
+            self._begin_tick()
+        self._event.set()
+
+    _probe = False
+    _t_pub_k = 0.0
+
+    def _run_realtime(self) -> None:
+        plant = self.plant
+        period = self.period_s
+        z = plant.measure()
+        i_ref = 0.0
+        missed = 0
+        t0 = time.perf_counter() + 0.005
+        sleep_until(t0)
+        while not plant.done and not self.stopping.is_set():
+            k = plant.tick
+            if self.tick_hook is not None:
+                self.tick_hook(k)
+            self._t_pub[k & self._ring] = time.perf_counter()
+            self._publish(z, k, self._mode(k))
+            boundary = t0 + (k + 1) * period
+            sleep_until(boundary)
+            if time.perf_counter() - boundary > period:
+                self.overruns += 1
+            with self._lock:
+                pending = self._pending
+                self._pending = None
+                alive = self._alive
+                self._alive = False
+            if pending is None or pending[0] != k:
+                self.deadline_misses += 1
+            if pending is not None:
+                self._last_echo, i_ref = pending
+                self.commands_applied += 1
+                if pending[0] == k:
+                    self.applied_ticks += 1
+                self.last_command_tick = pending[0]
+                missed = 0
+                self._leave_safe()
+            elif alive and not self.safe:
+                missed = 0  # repeats of the last command: the controller is there, holding
+            else:
+                self.command_timeouts += 1
+                missed += 1
+                if missed >= SAFE_AFTER_TICKS:
+                    self._enter_safe(k)
+            if self.safe:
+                i_ref = safe_current_a(z[1], plant.params)
+                self.safe_law_ticks += 1
+            z = plant.step(i_ref)
+
+    # ---- report --------------------------------------------------------------------------------
+    def result(self) -> dict:
+        lat = np.array(self.latencies_s) * 1e3
+        extra = F_CMD_TIMEOUT if self.ever_safe else 0
+        return {
+            "metrics": self.plant.metrics(extra_faults=extra),
+            "ticks": self.plant.tick,
+            "run_wall_s": self.run_wall_s,
+            "n_ticks": self.plant.n_ticks,
+            "command_timeouts": self.command_timeouts,
+            "deadline_misses": self.deadline_misses if self.mode == "realtime" else 0,
+            "commands_applied": self.commands_applied,
+            "applied_ticks": self.applied_ticks,
+            "safe_law_ticks": self.safe_law_ticks,
+            "safe_law_entries": self.safe_entries,
+            "safe_law_exits": self.safe_exits,
+            "first_safe_tick": self.first_safe_tick,
+            "last_command_tick": self.last_command_tick,
+            "overruns": self.overruns,
+            "latency_ms": ({"p50": float(np.percentile(lat, 50)),
+                            "p99": float(np.percentile(lat, 99)),
+                            "max": float(lat.max()), "n": int(lat.size)} if lat.size else None),
+            "controller_status": self.controller_status,
+        }
+
+
+def _clip(v: float, lim: tuple[float, float]) -> float:
+    """A sensor saturates at its bus range (never happens within plant-model.md limits)."""
+    return lim[0] if v < lim[0] else lim[1] if v > lim[1] else float(v)

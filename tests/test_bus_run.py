@@ -1,0 +1,266 @@
+"""`bench run` end to end on python-can's virtual bus (nodes as threads), with fault injection.
+
+Every suite takes its bus from the ``bus`` fixture (python-can's back2back style): here always
+``virtual``; the vcan tests run the same flows on SocketCAN in the qemu guest.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from bench.bus import resolve_bus
+from bench.commands.run import BenchSpec, Fault, run_bench
+from bench.simulator import Scenario
+from controller.policies import THETA_S0
+
+ENERGY_KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "energy_error_J", "ke_end_J",
+               "max_current_A", "max_voltage_V", "max_omega_rad_s", "efficiency_aero",
+               "efficiency_elec")
+
+
+@pytest.fixture
+def bus():
+    return resolve_bus("virtual")
+
+
+@pytest.fixture
+def theta_file(tmp_path):
+    path = tmp_path / "theta.json"
+    path.write_text(json.dumps({"policy": "rbf-paper", "theta": list(THETA_S0), "version": 3}))
+    return path
+
+
+def offline(spec: BenchSpec) -> dict:
+    return Scenario(spec.wind, spec.duration_s, spec.plant_params(), seed=spec.seed).run(
+        spec.controller).metrics
+
+
+def node(result: dict, role: str) -> dict:
+    return next(n for n in result["nodes"] if n["role"] == role)
+
+
+def assert_same_energies(bus_metrics: dict, ref: dict) -> None:
+    for key in ENERGY_KEYS:
+        assert bus_metrics[key] == ref[key], key  # exact: same draws, same rounding
+        assert math.isclose(bus_metrics[key], ref[key], rel_tol=1e-3)
+    assert bus_metrics["faults"] == ref["faults"]
+
+
+@pytest.mark.parametrize("wind,controller,noise", [
+    ("step:10", "kw2", "on"),
+    ("sine:9,2,0.5", "mppt1", "on"),
+    ("dryden:seed=3", "kw2", "off"),
+    ("step:9", "rbf", "on"),
+])
+def test_lockstep_equals_offline_and_no_frame_lost_or_double_applied(bus, theta_file, wind,
+                                                                     controller, noise):
+    ctrl = f"rbf:{theta_file}" if controller == "rbf" else controller
+    spec = BenchSpec(wind, ctrl, 4.0, noise=noise, seed=5)
+    result = run_bench(spec, bus)
+    assert_same_energies(result, offline(spec))
+    n = 400
+    assert result["ticks"] == n
+    assert result["commands_applied"] == result["applied_ticks"] == n
+    assert result["controller_steps"] == n
+    assert result["command_timeouts"] == 0 and result["frames_rejected"] == 0
+    plant, ctl = node(result, "plant"), node(result, "controller")
+    assert plant["frames_sent"] == 3 * n + 2           # MeasA, MeasB, Status per tick + DONE x2
+    assert ctl["frames_sent"] == n + math.ceil(n / 10)  # command per tick + status per 100 ms
+    assert plant["frames_received"] == ctl["frames_sent"]
+    assert ctl["frames_received"] == plant["frames_sent"]
+    assert plant["listener_errors"] == ctl["listener_errors"] == 0
+    if controller == "rbf":
+        assert result["param_version"] == 3
+        assert plant["controller_status"]["ParamVersion"] == 3
+
+
+def test_every_rejected_frame_is_counted_by_reason_and_never_applied(bus):
+    spec = BenchSpec("step:10", "kw2", 3.0, seed=2)
+    faults = [Fault(50, "corrupt_crc", 3), Fault(60, "bad_dlc", 2), Fault(70, "unknown_id", 4),
+              Fault(80, "out_of_range", 5), Fault(90, "replay", 2), Fault(100, "corrupt_meas", 3)]
+    result = run_bench(spec, bus, faults=faults)
+    plant, ctl = node(result, "plant")["frames_rejected_by_reason"], \
+        node(result, "controller")["frames_rejected_by_reason"]
+    assert plant["bad_crc"] == 3 and plant["bad_dlc"] == 2 and plant["out_of_range"] == 5
+    assert plant["bad_counter"] == 2  # replays
+    assert plant["unknown_id"] == 4 and ctl["unknown_id"] == 4
+    assert ctl["bad_crc"] == 3
+    assert result["frames_rejected"] == 3 + 2 + 5 + 2 + 4 + 4 + 3
+    assert result["frames_rejected_by_reason"]["unknown_id"] == 8
+    assert result["faults_injected"]["out_of_range"] == 5
+    # the genuine traffic was untouched: same numbers as offline, every tick answered once
+    assert_same_energies(result, offline(spec))
+    assert result["applied_ticks"] == result["ticks"] == 300 and result["command_timeouts"] == 0
+
+
+def test_killed_controller_leaves_the_plant_in_its_safe_law_within_100_ms(bus):
+    spec = BenchSpec("step:10", "kw2", 4.0, seed=1, lockstep_timeout_s=0.05, safe_wait_s=0.002)
+    result = run_bench(spec, bus, faults=[Fault(150, "kill_controller")])
+    assert result["ticks"] == 400                    # the run completes
+    assert "command_timeout" in result["faults"]     # the fault is recorded
+    last = node(result, "plant")
+    first_safe = result["first_safe_tick"]
+    assert first_safe is not None
+    # the last command applied answered tick <= 150; the safe law holds 10 periods later at most
+    applied = result["applied_ticks"]
+    assert 149 <= applied <= 151
+    assert first_safe - (applied - 1) <= 10
+    assert result["safe_law_ticks"] == 400 - first_safe
+    assert result["max_current_A"] <= spec.plant_params().i_max_a + 1e-9
+    assert last["listener_errors"] == 0
+
+
+def test_restarted_controller_takes_over_again(bus):
+    spec = BenchSpec("step:10", "kw2", 5.0, seed=1, lockstep_timeout_s=0.05, safe_wait_s=0.002)
+    result = run_bench(spec, bus, faults=[Fault(100, "kill_controller"),
+                                          Fault(250, "restart_controller")])
+    assert result["ticks"] == 500
+    assert result["safe_law_entries"] == 1 and node(result, "plant")["safe_law_exits"] == 1
+    assert "command_timeout" in result["faults"]
+    plant = node(result, "plant")
+    assert plant["last_command_tick"] == 499  # the restarted controller answers to the end
+    assert result["applied_ticks"] + result["command_timeouts"] == 500
+    assert result["safe_law_ticks"] < 400
+
+
+def test_command_flood_never_crashes_or_leaves_limits(bus):
+    spec = BenchSpec("step:12", "kw2", 3.0, seed=4, lockstep_timeout_s=0.05)
+    faults = [Fault(t, "flood", 20) for t in range(20, 280, 20)]
+    result = run_bench(spec, bus, faults=faults)
+    plant = node(result, "plant")
+    assert result["ticks"] == 300
+    assert plant["listener_errors"] == 0
+    assert plant["frames_rejected"] > 0
+    p = spec.plant_params()
+    assert result["max_current_A"] <= p.i_max_a + 1e-9
+
+
+def test_parameter_block_applied_whole_and_a_bad_block_leaves_theta(bus, theta_file):
+    theta = [20.0] * 6 + [-3.0] * 6  # drives I_L_ref to 0: visibly different energies
+    spec = BenchSpec("step:9", f"rbf:{theta_file}", 3.0, seed=1)
+    ok = run_bench(spec, bus, faults=[Fault(100, "param_block", 1, (4, tuple(theta), None))])
+    assert ok["param_version"] == 4
+    assert node(ok, "controller")["params_applied"] == 1
+    assert node(ok, "plant")["controller_status"]["ParamVersion"] == 4
+    assert ok["energy_elec_J"] != offline(spec)["energy_elec_J"]  # the new theta took effect
+    bad = run_bench(spec, bus, faults=[Fault(100, "param_block", 1, (5, tuple(theta), 99)),
+                                       Fault(150, "param_block", 1, (2, tuple(theta), None))])
+    assert bad["param_version"] == 3  # bad CRC, then an old version: both rejected
+    ctl = node(bad, "controller")
+    assert ctl["param_rejects"] == {"block_crc": 1, "block_version": 1}
+    assert node(bad, "plant")["controller_status"]["Health"] & 4  # PARAM_REJECTED reported
+    assert_same_energies(bad, offline(spec))
+
+
+def test_realtime_reports_latency_and_deadline_misses(bus):
+    spec = BenchSpec("step:10", "kw2", 1.0, seed=1, mode="realtime")
+    result = run_bench(spec, bus)
+    assert result["ticks"] == 100
+    assert result["latency_ms"]["n"] >= 90
+    assert result["latency_ms"]["p50"] < 10.0
+    assert result["deadline_misses"] >= 0
+    assert 0.9 < result["wall_s"] < 3.0
+
+
+def _bench(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "bench", "run", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_cli_json_has_the_simulate_keys_and_the_bus_keys(tmp_path):
+    out = _bench("--wind", "step:10", "--controller", "kw2", "--duration", "1", "--json",
+                 "--interface", "virtual", "--channel", "cli-test", "--log", str(tmp_path / "r.mcap"))
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    for key in ("duration_s", "energy_star_J", "energy_aero_J", "energy_elec_J", "efficiency_aero",
+                "efficiency_elec", "energy_error_J", "ke_end_J", "max_current_A", "max_voltage_V",
+                "max_omega_rad_s", "faults", "frames_sent", "frames_received", "frames_rejected",
+                "command_timeouts", "wall_s", "bus"):
+        assert key in doc, key
+    assert doc["bus"]["interface"] == "virtual" and doc["bus"]["nodes"] == "threads"
+    assert "threads" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args,needle", [
+    (("--interface", "udp_multicast", "--channel", "x"), "udp_multicast"),
+    (("--wind", "gale:3"), "wind"),
+    (("--controller", "nope"), "controller"),
+])
+def test_cli_bad_input_is_one_line_exit_2(args, needle):
+    base = {"--wind": "step:10", "--controller": "kw2", "--duration": "1"}
+    argv = []
+    given = dict(zip(args[::2], args[1::2]))
+    for k, v in {**base, **given}.items():
+        argv += [k, v]
+    out = _bench(*argv)
+    assert out.returncode == 2
+    assert len(out.stderr.strip().splitlines()) == 1 and needle in out.stderr.lower()
+
+
+def test_controller_holds_and_flags_when_measurements_go_stale(bus):
+    """A realtime plant that falls silent: the controller repeats its last command, flags it."""
+    import threading
+    import time
+
+    from bench.codec import H_HOLDING, H_MEAS_STALE
+    from bench.node import Node
+    from controller.node import ControllerNode
+    from controller.policies import kw2_policy
+    from controller.runtime import ControllerRuntime
+    from plant_emulator.params import PlantParams
+
+    class FakePlant(Node):
+        role = "fake-plant"
+        consumes = frozenset({"CtrlCommand", "CtrlStatus"})
+
+        def __init__(self):
+            super().__init__(bus)
+            self.commands, self.statuses = [], []
+
+        def on_frame(self, name, s, msg):
+            (self.commands if name == "CtrlCommand" else self.statuses).append(s)
+
+    params = PlantParams()
+    ctrl = ControllerNode(bus, ControllerRuntime(kw2_policy(params), params))
+    fake = FakePlant()
+    threads = [threading.Thread(target=n.run, daemon=True) for n in (ctrl, fake)]
+    for t in threads:
+        t.start()
+    ctrl.started.wait(5)
+    fake.started.wait(5)
+    for k in range(5):
+        fake.send("PlantMeasA", {"U_w": 9.0, "Omega_r": 12.0, "MeasA_Tick16": k})
+        fake.send("PlantMeasB", {"I_L": 2.0, "V_L": 12.0, "MeasB_Tick16": k})
+        fake.send("PlantStatus", {"PlantMode": 1, "Faults": 0, "Tick": k, "TimingMode": 0})
+        time.sleep(0.01)
+    time.sleep(0.25)  # > 50 ms of silence
+    ctrl.stop()
+    fake.stop()
+    for t in threads:
+        t.join(5)
+    answered = [c for c in fake.commands if c["TickEcho"] == 4]
+    assert len(answered) > 5  # the answer to tick 4, then repeats of it while stale
+    assert len({c["I_L_ref"] for c in answered}) == 1
+    assert ctrl.stale_events == 1 and ctrl.held_commands >= 5
+    assert any(s["Health"] & H_MEAS_STALE and s["Health"] & H_HOLDING for s in fake.statuses)
+
+
+def test_ctrl_c_stops_cleanly_with_partial_metrics():
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "bench", "run", "--wind", "step:10",
+                             "--controller", "kw2", "--duration", "100", "--mode", "realtime",
+                             "--json", "--interface", "virtual"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(8.0)  # imports, warm-up, then a few seconds of realtime
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    doc = json.loads(out)
+    assert doc["interrupted"] is True and 0 < doc["ticks"] < 10000

@@ -1,0 +1,216 @@
+"""The DBC (dbc/vawt.dbc) and bench/codec.py: scaling = Quantisation, exact rounding, E2E, rejects."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import can
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bench.codec import (
+    DBC_PATH, MAX_LOST, REJECT_REASONS, Decoder, Encoder, ParamAssembler, cycle_time_s, database,
+    param_block_frames,
+)
+from plant_emulator.params import Quantisation
+
+E2E = ("CtrlCommand", "PlantMeasA", "PlantMeasB", "PlantStatus", "CtrlStatus")
+
+
+def test_dbc_scaling_equals_bus_quantisation():
+    q = Quantisation()
+    db = database()
+    for msg, sig, quantum in (("PlantMeasA", "U_w", q.u_w_m_s), ("PlantMeasA", "Omega_r", q.omega_rad_s),
+                              ("PlantMeasB", "I_L", q.i_l_a), ("PlantMeasB", "V_L", q.v_l_v),
+                              ("CtrlCommand", "I_L_ref", q.i_ref_a)):
+        s = db.get_message_by_name(msg).get_signal_by_name(sig)
+        assert s.scale == quantum, (msg, sig)
+        assert s.offset == 0, (msg, sig)
+        assert s.is_signed and s.length == 16
+
+
+def test_every_frame_of_the_spec_with_units_cycle_times_and_comments():
+    db = database()
+    names = {m.name for m in db.messages}
+    assert {"PlantMeasA", "PlantMeasB", "PlantStatus", "CtrlCommand", "CtrlStatus", "ParamHeader",
+            "ParamData"} <= names
+    for m in db.messages:
+        assert m.length == 8 and not m.is_extended_frame and not m.is_fd
+        assert m.comment, m.name
+    for name in ("PlantMeasA", "PlantMeasB", "PlantStatus", "CtrlCommand"):
+        assert cycle_time_s(name) == 0.01
+    assert cycle_time_s("CtrlStatus") == 0.1
+    units = {s.name: s.unit for m in db.messages for s in m.signals}
+    assert units["U_w"] == "m/s" and units["Omega_r"] == "rad/s" and units["I_L"] == "A"
+    assert units["V_L"] == "V" and units["I_L_ref"] == "A"
+    status = {s.name for s in db.get_message_by_name("PlantStatus").signals}
+    assert {"PlantMode", "Faults", "Tick"} <= status
+    cstatus = {s.name for s in db.get_message_by_name("CtrlStatus").signals}
+    assert {"dU_w_dt", "dOmega_r_dt", "PolicyId", "ParamVersion", "Health"} <= cstatus
+    assert "TickEcho" in {s.name for s in db.get_message_by_name("CtrlCommand").signals}
+    for name in E2E:
+        sigs = {s.name for s in db.get_message_by_name(name).signals}
+        assert {f"{name}_CRC", f"{name}_Counter"} <= sigs
+
+
+def test_cantools_dump_shows_the_dbc_cleanly():
+    out = subprocess.run([sys.executable, "-m", "cantools", "dump", str(DBC_PATH)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stderr.strip() == ""
+    for name in E2E + ("ParamHeader", "ParamData"):
+        assert f"Name:           {name}" in out.stdout
+    assert "Cycle time:     10 ms" in out.stdout
+
+
+def _quantised(x: float, q: float) -> float:
+    """What the plant's measure kernel and the controller runtime put on the bus."""
+    return round(x / q) * q
+
+
+@settings(max_examples=300, deadline=None)
+@given(u=st.floats(-9.9, 99.0), w=st.floats(-9.9, 149.0), i=st.floats(-4.9, 29.0),
+       v=st.floats(-9.9, 249.0), iref=st.floats(0.0, 29.9))
+def test_bus_round_trip_is_bit_identical_to_offline_quantisation(u, w, i, v, iref):
+    q = Quantisation()
+    enc, dec = Encoder(), Decoder()
+    za = (_quantised(u, q.u_w_m_s), _quantised(w, q.omega_rad_s))
+    zb = (_quantised(i, q.i_l_a), _quantised(v, q.v_l_v))
+    a = dec.decode(enc.encode("PlantMeasA", {"U_w": za[0], "Omega_r": za[1], "MeasA_Tick16": 7}))
+    b = dec.decode(enc.encode("PlantMeasB", {"I_L": zb[0], "V_L": zb[1], "MeasB_Tick16": 7}))
+    c = dec.decode(enc.encode("CtrlCommand", {"I_L_ref": _quantised(iref, q.i_ref_a),
+                                              "TickEcho": 7}))
+    assert a[1]["U_w"] == za[0] and a[1]["Omega_r"] == za[1]
+    assert b[1]["I_L"] == zb[0] and b[1]["V_L"] == zb[1]
+    assert c[1]["I_L_ref"] == _quantised(iref, q.i_ref_a)
+
+
+def test_numba_measure_rounding_matches_python_round():
+    """The plant kernel rounds with numba; the DBC path with Python's round: same integers."""
+    from numba import njit
+
+    @njit
+    def nround(x, q):
+        return round(x / q) * q
+
+    xs = np.concatenate([np.linspace(-5, 50, 20001), np.arange(-500, 5000) * 0.01 + 0.005])
+    for q in (0.01, 0.001):
+        assert all(nround(x, q) == _quantised(x, q) for x in xs)
+
+
+def test_strict_encode_raises_on_out_of_range():
+    with pytest.raises(Exception):
+        Encoder().encode("CtrlCommand", {"I_L_ref": 31.0, "TickEcho": 1})
+
+
+def _cmd(enc: Encoder, tick: int = 1, **kw) -> can.Message:
+    return enc.encode("CtrlCommand", {"I_L_ref": 1.234, "TickEcho": tick}, **kw)
+
+
+def test_every_single_bit_error_is_a_bad_crc():
+    enc = Encoder()
+    good = _cmd(enc)
+    for bit in range(64):
+        data = bytearray(good.data)
+        data[bit // 8] ^= 1 << (bit % 8)
+        dec = Decoder()
+        assert dec.decode(can.Message(arbitration_id=good.arbitration_id, data=data,
+                                      is_extended_id=False)) is None
+        assert dec.rejects["bad_crc"] == 1, bit
+
+
+def test_frame_copied_to_another_id_fails_its_crc():
+    good = Encoder().encode("PlantMeasB", {"I_L": 1.0, "V_L": 10.0, "MeasB_Tick16": 3})
+    other = database().get_message_by_name("PlantMeasA").frame_id
+    dec = Decoder()
+    assert dec.decode(can.Message(arbitration_id=other, data=good.data, is_extended_id=False)) is None
+    assert dec.rejects["bad_crc"] == 1
+
+
+def test_counter_rules():
+    enc, dec = Encoder(), Decoder()
+    frames = [_cmd(enc, t) for t in range(40)]
+    assert dec.decode(frames[0]) is not None
+    assert dec.decode(frames[0]) is None and dec.rejects["bad_counter"] == 1  # repeated
+    assert dec.decode(frames[1 + MAX_LOST]) is not None                      # tolerated loss
+    assert dec.decode(frames[10]) is None and dec.rejects["bad_counter"] == 2  # jump
+    assert dec.decode(frames[11]) is not None                                  # resync
+    assert dec.decode(frames[12]) is not None
+    # a restarted sender (counter from 0 again) costs at most one frame
+    restarted = Encoder()
+    got = [dec.decode(_cmd(restarted, t)) is not None for t in range(4)]
+    assert got[1:] == [True, True, True]
+    assert dec.rejected == dec.rejects["bad_counter"] <= 3
+
+
+def test_dlc_id_and_range_rejects_and_counters_untouched():
+    enc, dec = Encoder(), Decoder()
+    assert dec.decode(_cmd(enc, 1)) is not None
+    short = _cmd(enc, 2)
+    assert dec.decode(can.Message(arbitration_id=short.arbitration_id, data=short.data[:7],
+                                  is_extended_id=False)) is None
+    assert dec.rejects["bad_dlc"] == 1
+    assert dec.decode(can.Message(arbitration_id=0x7E5, data=bytes(8), is_extended_id=False)) is None
+    assert dec.decode(can.Message(arbitration_id=short.arbitration_id, data=short.data,
+                                  is_extended_id=True)) is None
+    assert dec.decode(can.Message(arbitration_id=short.arbitration_id, is_remote_frame=True,
+                                  is_extended_id=False, dlc=8)) is None
+    assert dec.rejects["unknown_id"] == 3
+    bad = enc.encode("CtrlCommand", {"I_L_ref": 31.5, "TickEcho": 3}, strict=False)
+    assert dec.decode(bad) is None and dec.rejects["out_of_range"] == 1
+    # none of the rejected frames moved the counter: the next in sequence (counter 1) is accepted
+    assert dec.decode(_cmd(enc, 4, counter=1)) is not None
+    assert set(REJECT_REASONS) <= set(dec.rejects)
+
+
+def test_decoder_ignores_known_frames_it_does_not_consume():
+    dec = Decoder({"CtrlCommand"})
+    meas = Encoder().encode("PlantMeasA", {"U_w": 1.0, "Omega_r": 1.0, "MeasA_Tick16": 0})
+    assert dec.decode(meas) is None
+    assert dec.ignored == 1 and dec.rejected == 0
+
+
+# ---- parameter transfer ------------------------------------------------------------------------
+
+THETA = [20.0] * 6 + [1.0, -2.5, 3.25, 0.125, 7.0, 1e-3]
+
+
+def _feed(frames, asm: ParamAssembler, running: int = 0):
+    dec = Decoder({"ParamHeader", "ParamData"})
+    out = None
+    for f in frames:
+        d = dec.decode(f)
+        assert d is not None
+        out = asm.feed(d[0], d[1], running) or out
+    return out
+
+
+def test_param_block_round_trip_is_exact():
+    for theta in (THETA, list(np.linspace(0.5, 9.5, 42))):
+        frames = param_block_frames(Encoder(), 7, theta)
+        assert len(frames) == 1 + math.ceil(8 * len(theta) / 7)
+        block = _feed(frames, ParamAssembler())
+        assert block.version == 7 and list(block.theta) == [float(v) for v in theta]
+        assert block.policy == ("rbf-paper" if len(theta) == 12 else "rbf-rich")
+
+
+def test_param_block_rejections():
+    enc = Encoder()
+    asm = ParamAssembler()
+    assert _feed(param_block_frames(enc, 3, THETA, crc=1234), asm) is None
+    assert asm.rejects["block_crc"] == 1
+    assert _feed(param_block_frames(enc, 3, THETA), asm, running=3) is None
+    assert asm.rejects["block_version"] == 1
+    assert _feed(param_block_frames(enc, 4, [-1.0] + THETA[1:]), asm) is None
+    assert _feed(param_block_frames(enc, 4, [float("nan")] + THETA[1:]), asm) is None
+    assert _feed(param_block_frames(enc, 4, THETA[:6] + [1e9] + THETA[7:]), asm) is None
+    assert asm.rejects["block_bounds"] == 3
+    frames = param_block_frames(enc, 5, THETA)
+    assert _feed(frames[:3] + frames[4:], asm) is None  # a lost segment
+    assert asm.rejects["block_sequence"] >= 1
+    assert asm.accepted == 0
+    assert _feed(param_block_frames(enc, 5, THETA), asm).version == 5
