@@ -1,7 +1,10 @@
 """`bench main`: the README's main job (`make run`).
 
-Compares the controllers on the paper's realistic (Dryden) wind: prints a summary table and
-writes summary.json, summary.md and a time-response PNG into --out.
+On the CAN bus (resolved like `bench run`: vcan0 when present, else python-can's `virtual`), in
+lockstep, the learned controller (rlmcmc, or kw2 while no theta is shipped) and the paper's MPPT
+(mppt1) each run the paper's realistic Dryden wind with an MCAP log; kw2 and the oracle run
+offline as yardsticks. Prints a summary table; writes summary.md, summary.json, response.png
+(drawn from the MCAP logs) and the logs into --out.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ from pathlib import Path
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("main", help="the README's main job: compare controllers",
+    parser = subparsers.add_parser("main", help="the README's main job: controllers on the bus",
                                    description=__doc__)
     parser.add_argument("--out", default="out/main", help="output folder (default out/main)")
     parser.add_argument("--wind", default="dryden:seed=1", help="wind spec (default dryden:seed=1)")
@@ -22,55 +25,118 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def controllers() -> list[str]:
-    """rlmcmc when a trained theta is shipped, then the baselines and the oracle."""
+def learned_controller() -> str:
+    """rlmcmc when a trained theta is shipped, else kw2."""
     from controller.policies import shipped_theta_path
     from plant_emulator.errors import SpecError
 
     try:
         shipped_theta_path()
-        learned = ["rlmcmc"]
     except SpecError:
-        learned = []
-    return learned + ["kw2", "mppt1", "mppt2", "oracle"]
+        return "kw2"
+    return "rlmcmc"
 
 
 def summary_table(rows: dict[str, dict]) -> str:
-    oracle = rows.get("oracle")
-    head = "| controller | E_elec [J] | eff_aero | eff_elec | vs oracle (E_elec+KE) | faults |"
-    lines = [head, "|---|---:|---:|---:|---:|---|"]
+    """Markdown table; ratios to the oracle's E_elec + KE when the oracle ran."""
+    oracle = rows.get("oracle (offline)")
+    lines = ["| controller | E_elec [J] | eff_aero | eff_elec | vs oracle | frames sent/rejected "
+             "| timeouts | wall [s] |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for name, m in rows.items():
         ratio = ""
         if oracle:
-            ratio = (f"{(m['energy_elec_J'] + m['ke_end_J']) / (oracle['energy_elec_J'] + oracle['ke_end_J']):.4f}")
+            ratio = f"{(m['energy_elec_J'] + m['ke_end_J']) / (oracle['energy_elec_J'] + oracle['ke_end_J']):.4f}"
+        frames = (f"{m['frames_sent']}/{m['frames_rejected']}" if "frames_sent" in m else "-")
         lines.append(f"| {name} | {m['energy_elec_J']:.0f} | {m['efficiency_aero']:.4f} | "
-                     f"{m['efficiency_elec']:.4f} | {ratio} | {','.join(m['faults']) or '-'} |")
+                     f"{m['efficiency_elec']:.4f} | {ratio} | {frames} | "
+                     f"{m.get('command_timeouts', '-')} | {m.get('wall_s', 0.0):.1f} |")
     return "\n".join(lines)
+
+
+def plot_logs(logs: dict[str, list[str]], wind: str, path: Path) -> Path:
+    """Measured power, rotor speed and load current of each bus run, read back from its MCAP."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from bench.mcap_reader import read_decoded
+    from plant_emulator.params import CP_STAR, LAMBDA_STAR, PlantParams
+
+    plant = PlantParams()
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    for i, (name, files) in enumerate(logs.items()):
+        a = read_decoded(files, "PlantMeasA")
+        b = read_decoded(files, "PlantMeasB")
+        t0 = a[0][0]
+        ta = (np.array([t for t, _ in a]) - t0) * 1e-9
+        tb = (np.array([t for t, _ in b]) - t0) * 1e-9
+        u = np.array([m["U_w"] for _, m in a])
+        if i == 0:
+            axes[0].plot(ta, plant.rho_kg_m3 * CP_STAR * plant.r_r_m * plant.l_b_m * u**3, "k--",
+                         lw=0.8, label="P* from measured U_w")
+            axes[1].plot(ta, LAMBDA_STAR * u / plant.r_r_m, "k--", lw=0.8, label="omega*")
+        p_el = np.array([m["I_L"] * m["V_L"] for _, m in b])
+        axes[0].plot(tb, p_el, lw=0.8, label=f"{name}: V_L I_L")
+        axes[1].plot(ta, [m["Omega_r"] for _, m in a], lw=0.8, label=name)
+        axes[2].plot(tb, [m["I_L"] for _, m in b], lw=0.8, label=name)
+    axes[0].set_ylabel("power [W]")
+    axes[1].set_ylabel("omega_r [rad/s]")
+    axes[2].set_ylabel("I_L [A]")
+    axes[2].set_xlabel("bus time [s] (lockstep: wall clock)")
+    axes[0].set_title(f"{wind}: measurements as logged on the bus (MCAP)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from bench.plots import time_response
+    from bench.bus import resolve_bus
+    from bench.commands.run import BenchSpec, run_bench
     from bench.simulator import Scenario
-    from plant_emulator.params import PlantParams
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    plant = PlantParams()
-    scenario = Scenario(args.wind, args.duration, plant, seed=args.seed)
-    runs = {}
-    for name in tqdm(controllers(), desc="controllers", unit="run", file=sys.stderr):
-        runs[name] = scenario.run(name, record=True)
-    rows = {name: r.metrics for name, r in runs.items()}
+    bus = resolve_bus()
+    if bus.notice:
+        print(bus.notice, file=sys.stderr)
+    on_bus = [learned_controller(), "mppt1"]
+    rows: dict[str, dict] = {}
+    logs: dict[str, list[str]] = {}
+    scenario = Scenario(args.wind, args.duration, BenchSpec(args.wind, "kw2", args.duration,
+                                                            seed=args.seed).plant_params(),
+                        seed=args.seed)
+    steps = [(c, "bus") for c in on_bus] + [("kw2", "offline"), ("oracle", "offline")]
+    for controller, where in tqdm(steps, desc="runs", unit="run", file=sys.stderr):
+        if where == "bus":
+            spec = BenchSpec(args.wind, controller, args.duration, seed=args.seed)
+            m = run_bench(spec, bus, log=str(out / f"{controller}.mcap"))
+            offline = scenario.run(controller).metrics
+            m["offline_energy_elec_rel_diff"] = (m["energy_elec_J"] / offline["energy_elec_J"] - 1)
+            logs[controller] = m["log"]
+        else:
+            m = scenario.run(controller).metrics
+        rows[f"{controller} ({where})"] = m
     table = summary_table(rows)
-    png = time_response({k: v for k, v in runs.items() if k != "mppt2"}, plant,
-                        out / "response.png", title=f"{args.wind}, {args.duration:g} s")
+    png = plot_logs(logs, args.wind, out / "response.png")
+    keep = {k: {kk: vv for kk, vv in v.items() if kk != "nodes"} for k, v in rows.items()}
     (out / "summary.json").write_text(json.dumps(
-        {"wind": args.wind, "duration_s": args.duration, "seed": args.seed, "runs": rows},
-        indent=2, default=float))
-    (out / "summary.md").write_text(f"# {args.wind}, {args.duration:g} s, noise seed "
-                                    f"{args.seed}\n\n{table}\n\n![response](response.png)\n")
+        {"wind": args.wind, "duration_s": args.duration, "seed": args.seed,
+         "bus": bus.as_json(), "runs": keep}, indent=2, default=float))
+    fidelity = "; ".join(f"{c}: bus vs offline E_elec {rows[f'{c} (bus)']['offline_energy_elec_rel_diff']:+.1e}"
+                         for c in on_bus)
+    (out / "summary.md").write_text(
+        f"# {args.wind}, {args.duration:g} s, noise seed {args.seed}, bus {bus.describe()}\n\n"
+        f"{table}\n\n{fidelity}\n\n![response](response.png)\n")
     print(table)
-    print(f"\nwrote {out / 'summary.md'}, {out / 'summary.json'}, {png}")
+    print(f"\n{fidelity}")
+    print(f"wrote {out / 'summary.md'}, {out / 'summary.json'}, {png}, "
+          + ", ".join(f for files in logs.values() for f in files))
     return 0

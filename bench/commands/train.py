@@ -1,0 +1,124 @@
+"""`bench train`: the RL-MCMC training stages (pseudo-marginal MH over the RBF policy weights).
+
+    bench train --stage 1|2|3|all [--iterations N] [--chains K] [--seed N] [--out DIR]
+                [--policy paper|rich] [--reward paper|energy] [--adaptive] [--step S] [--q Q]
+                [--init THETA.json] [--noise on|off] [--ship]
+
+Stage 1: step 8 m/s, 150 s, from theta_S0. Stage 2: sine 10 + 2 sin(0.2 t), 150 s, from theta_S1
+(this run's, else --init, else DIR/theta_S1.json, else the shipped one). Stage 3: site adaptation
+from theta_S2 on training winds (Dryden and Kaimal seeds >= 1000). Writes DIR/theta_S<k>.json,
+chains_S<k>.npz, diagnostics_S<k>.json and trace_S<k>.png; --ship also copies the theta files to
+controller/data/ (what `--controller rlmcmc` uses).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_subparser(subparsers) -> None:
+    p = subparsers.add_parser("train", help="RL-MCMC training stages (S1, S2, S3 site adaptation)",
+                              description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--stage", required=True, choices=["1", "2", "3", "all"])
+    p.add_argument("--iterations", type=int, default=None,
+                   help="MH iterations per chain (default 400 for S1/S2, 300 for S3)")
+    p.add_argument("--chains", type=int, default=2, help="parallel chains (default 2)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--out", default="out/train", help="output directory (default out/train)")
+    p.add_argument("--policy", choices=["paper", "rich"], default="paper",
+                   help="paper: 12 parameters; rich: a weight per node and input (42)")
+    p.add_argument("--reward", choices=["paper", "energy"], default="paper")
+    p.add_argument("--q", type=float, default=None,
+                   help="reward weight (default 1e5 paper, 2000 energy)")
+    p.add_argument("--step", type=float, default=None,
+                   help="proposal sd per parameter (default 1.0 = the paper's Sigma; 0.5 in S3)")
+    p.add_argument("--adaptive", action="store_true",
+                   help="Robbins-Monro proposal scaling to 0.234 acceptance (not the paper's)")
+    p.add_argument("--rehearse", action="store_true",
+                   help="stage 2 trains on the sine AND the stage-1 step (not the paper's S2, "
+                        "which forgets the low-wind start-up)")
+    p.add_argument("--wind", action="append", default=None, metavar="SPEC",
+                   help="training wind (repeatable) replacing the stage's default set; random "
+                        "winds need seeds >= 1000")
+    p.add_argument("--duration", type=float, default=None, help="rollout length [s] per wind")
+    p.add_argument("--init", default=None, help="theta file to start the first stage from")
+    p.add_argument("--noise", choices=["on", "off"], default="on")
+    p.add_argument("--processes", type=int, default=None)
+    p.add_argument("--ship", action="store_true", help="copy the theta files to controller/data/")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import json
+    import shutil
+    from pathlib import Path
+
+    from controller.policies import DATA_DIR, load_theta
+    from learner.train import StageConfig, theta_s0, train_stage
+    from plant_emulator.errors import SpecError
+
+    if args.iterations is not None and args.iterations < 50:
+        raise SpecError("--iterations must be >= 50 (the point estimate is the last-50 mean)")
+    if args.chains < 1:
+        raise SpecError("--chains must be >= 1")
+    if args.step is not None and not args.step > 0:
+        raise SpecError("--step must be > 0")
+    out = Path(args.out)
+    stages = [1, 2, 3] if args.stage == "all" else [int(args.stage)]
+    command = "bench train " + _argv_of(args)
+    theta = None
+    if args.init:
+        theta, _ = load_theta(args.init)
+    for stage in stages:
+        if theta is None:
+            if stage == 1:
+                theta = theta_s0(args.policy)
+            else:
+                prev = out / f"theta_S{stage - 1}.json"
+                if not prev.exists():
+                    prev = DATA_DIR / f"theta_S{stage - 1}.json"
+                if not prev.exists():
+                    raise SpecError(f"stage {stage} starts from theta_S{stage - 1}: none in {out} "
+                                    f"or {DATA_DIR} (run stage {stage - 1} first or give --init)")
+                theta, _ = load_theta(prev)
+        iters = args.iterations or (300 if stage == 3 else 400)
+        step = args.step or (0.5 if stage == 3 else 1.0)
+        cfg = StageConfig(stage, iterations=iters, chains=args.chains, seed=args.seed,
+                          policy=args.policy, reward=args.reward, q=args.q,
+                          adaptive=args.adaptive, step=step, rehearse=args.rehearse,
+                          winds=args.wind, duration_s=args.duration, noise=args.noise == "on",
+                          processes=args.processes, progress=not args.no_progress,
+                          command=command)
+        doc = train_stage(cfg, theta, out)
+        theta = doc["theta"]
+        diag = json.loads((out / f"diagnostics_S{stage}.json").read_text())
+        print(f"S{stage}: log J {doc['log_J_theta0']:.4g} -> {doc['log_J']:.4g}, acceptance "
+              + " ".join(f"{a:.2f}" for a in doc["acceptance_all"])
+              + f", {diag['iterations_per_s']:.1f} it/s, R-hat max {diag.get('rhat_max') or 0:.2f}"
+              + f" -> {out / f'theta_S{stage}.json'}")
+        if args.ship:
+            shutil.copy(out / f"theta_S{stage}.json", DATA_DIR / f"theta_S{stage}.json")
+    return 0
+
+
+def _argv_of(args) -> str:
+    parts = [f"--stage {args.stage}"]
+    for name in ("iterations", "chains", "seed", "out", "policy", "reward", "q", "step", "init"):
+        v = getattr(args, name)
+        if v is not None:
+            parts.append(f"--{name} {v}")
+    if args.adaptive:
+        parts.append("--adaptive")
+    if args.rehearse:
+        parts.append("--rehearse")
+    for w in args.wind or []:
+        parts.append(f"--wind {w}")
+    if args.duration is not None:
+        parts.append(f"--duration {args.duration:g}")
+    if args.processes is not None:
+        parts.append(f"--processes {args.processes}")
+    if args.noise != "on":
+        parts.append("--noise off")
+    return " ".join(parts)

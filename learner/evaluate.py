@@ -1,0 +1,91 @@
+"""Evaluate controllers on many (wind, duration, seed) cases in parallel processes, with progress.
+
+A case is (wind spec, duration_s, controller, noise seed); a controller is a spec string of cli.md
+(kw2, mppt1, mppt2, oracle, rlmcmc, rbf:PATH.json) or a theta (list/array) of the paper or rich
+policy. Results are the metrics dicts of :meth:`bench.simulator.Scenario.run`, in case order.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "efficiency_aero", "efficiency_elec",
+        "energy_error_J", "ke_end_J", "max_current_A", "max_voltage_V", "max_omega_rad_s",
+        "faults")
+
+
+@dataclass(frozen=True)
+class Case:
+    wind: str
+    duration_s: float
+    controller: object   # spec string or theta tuple
+    seed: int = 1
+    noise: bool = True
+    record: bool = False
+
+
+def _policy(controller, plant):
+    if isinstance(controller, str):
+        return controller
+    from controller.policies import rbf_policy
+
+    return rbf_policy(np.asarray(controller, dtype=float), plant)
+
+
+_SCEN_CACHE: dict = {}
+
+
+def run_case(case: Case):
+    from bench.simulator import Scenario
+    from plant_emulator.params import PlantParams
+
+    key = (case.wind, case.duration_s, case.seed, case.noise)
+    sc = _SCEN_CACHE.get(key)
+    if sc is None:
+        plant = PlantParams() if case.noise else PlantParams().without_noise()
+        sc = Scenario(case.wind, case.duration_s, plant, seed=case.seed)
+        _SCEN_CACHE.clear()
+        _SCEN_CACHE[key] = sc
+    res = sc.run(_policy(case.controller, sc.plant), record=case.record)
+    m = {k: res.metrics[k] for k in KEYS if k in res.metrics}
+    m["controller"] = res.metrics.get("controller")
+    if case.record:
+        from bench.simulator import TRACE_COLUMNS
+
+        m["trace"] = {c: res.trace[:, i].copy() for i, c in enumerate(TRACE_COLUMNS)}
+    return m
+
+
+def evaluate(cases: list[Case], processes: int | None = None, progress: bool = True,
+             desc: str = "evaluate") -> list[dict]:
+    """Run every case; cases sharing a wind and seed should be adjacent (a scenario cache)."""
+    processes = max(1, min(processes or (os.cpu_count() or 1), len(cases)))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(cases), desc=desc, unit="run", file=sys.stderr, dynamic_ncols=True,
+                   mininterval=0.5 if sys.stderr.isatty() else 15.0)
+    out = []
+    try:
+        if processes == 1:
+            for c in cases:
+                out.append(run_case(c))
+                if bar is not None:
+                    bar.update(1)
+            return out
+        chunk = max(1, len(cases) // (processes * 8))
+        with mp.get_context("fork").Pool(processes) as pool:
+            for m in pool.imap(run_case, cases, chunksize=chunk):
+                out.append(m)
+                if bar is not None:
+                    bar.update(1)
+        return out
+    finally:
+        if bar is not None:
+            bar.close()

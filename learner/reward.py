@@ -1,0 +1,153 @@
+"""The rollout as a black box theta -> log J-hat, and the two rewards.
+
+Paper reward: r_t = -Q s_t^2 with s_t = de/dt = P_star(t) - P_aero(t), gamma = 1, average return.
+The paper gives no units for s_t; in watts Q = 1e5 would reject every worse proposal with
+certainty, so here s_t is PER UNIT of the ideal power at 10 m/s:
+
+    s_t = (P_star(t) - P_aero(t)) / P_star(10 m/s),   P_star = rho C_p* r_r l_b U_w^3,
+
+and log J = -Q mean_t(s_t^2) (``aggregate="mean"``, the default; ``"sum"`` gives the sum over the
+10 ms ticks). Q = 1e5 (the paper's value) by default, a setting.
+
+Energy reward (``reward="energy"``): r_t = Q_E P_elec(t) / P_star(10 m/s), log J = mean_t r_t (or the
+sum): the log-target is proportional to the electrical energy delivered, what an owner is paid for.
+Q_E = 2000 by default: one per cent of E_star at 8 m/s is then ~10 nats.
+
+The paper reward is computed from the rollout's recorded trace (u_w_m_s and p_aero_w every 10 ms,
+with C_p* and the rotor constants of :class:`PlantParams`), or, when the simulator reports it, from
+the metric ``power_deficit_sq_W2s`` (the same sum accumulated without a trace); the energy reward
+from the metric energy_elec_J (no trace): mean_t P_elec = E_elec / T. The learner never reads the
+plant's equations. Every call draws fresh sensor-noise seeds from the chain's RNG, so J-hat is a
+random estimate (the pseudo-marginal setting); log J is never exponentiated.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from plant_emulator.noise import NoiseStream
+from plant_emulator.params import CP_STAR, PlantParams
+
+REWARDS = ("paper", "energy")
+Q_PAPER = 1.0e5
+Q_ENERGY = 2.0e3
+# sum over control ticks of (P_star - P_aero)^2 * dt_ctrl [W^2 s], if the simulator provides it
+DEFICIT_METRIC = "power_deficit_sq_W2s"
+
+
+def p_star_w(u_m_s: np.ndarray | float, plant: PlantParams | None = None) -> np.ndarray:
+    """Ideal power rho C_p* r_r l_b U^3 [W] (the paper's wind input)."""
+    p = plant or PlantParams()
+    return p.rho_kg_m3 * CP_STAR * p.r_r_m * p.l_b_m * np.asarray(u_m_s, dtype=float) ** 3
+
+
+@dataclass
+class RewardSettings:
+    reward: str = "paper"
+    q: float | None = None           # None: Q_PAPER or Q_ENERGY
+    aggregate: str = "mean"          # "mean" | "sum" over ticks (and the mean over training winds)
+
+    def __post_init__(self) -> None:
+        if self.reward not in REWARDS:
+            raise ValueError(f"reward must be one of {REWARDS}")
+        if self.aggregate not in ("mean", "sum"):
+            raise ValueError("aggregate must be 'mean' or 'sum'")
+
+    @property
+    def q_value(self) -> float:
+        if self.q is not None:
+            return float(self.q)
+        return Q_PAPER if self.reward == "paper" else Q_ENERGY
+
+
+def log_j_from_trace(u_w: np.ndarray, p_aero: np.ndarray, p_elec: np.ndarray,
+                     settings: RewardSettings, p_norm: float, plant: PlantParams) -> float:
+    """log J of one recorded rollout (per-tick columns u_w_m_s, p_aero_w, p_elec_w)."""
+    q = settings.q_value
+    if settings.reward == "paper":
+        s = (p_star_w(u_w, plant) - p_aero) / p_norm
+        r = -q * s * s
+    else:
+        r = q * p_elec / p_norm
+    return float(r.mean() if settings.aggregate == "mean" else r.sum())
+
+
+class RolloutTarget:
+    """theta, rng -> log J-hat over one or more training winds (the learner's only view of the plant).
+
+    Args:
+        winds: wind specs or Wind objects; each is a training scenario of ``duration_s``.
+        duration_s: rollout length [s].
+        plant: plant parameters (sensor noise as wanted; the noise seed is drawn per rollout).
+        settings: reward settings.
+        policy_factory: theta -> Policy (default: controller.policies.rbf_policy).
+        noise: draw a fresh sensor-noise seed per rollout (True, the pseudo-marginal setting) or use
+            seed 0 every time (False: a deterministic J).
+
+    With several winds, log J-hat is the mean of the per-wind log J (the sum with aggregate="sum").
+    ``n_rollouts`` counts calls (one call = one rollout per wind).
+    """
+
+    def __init__(self, winds, duration_s: float, plant: PlantParams | None = None,
+                 settings: RewardSettings | None = None, policy_factory=None, noise: bool = True):
+        from bench.simulator import Scenario
+        from controller.policies import rbf_policy
+
+        self.plant = plant or PlantParams()
+        self.settings = settings or RewardSettings()
+        self.policy_factory = policy_factory or (lambda th: rbf_policy(th, self.plant))
+        self.noise = noise
+        self.duration_s = float(duration_s)
+        self.winds = list(winds)
+        self.scenarios = [Scenario(w, duration_s, self.plant, seed=0) for w in self.winds]
+        self.p_norm = float(p_star_w(10.0, self.plant))
+        self.n_rollouts = 0
+        self._deficit_metric = False   # set on the first rollout if the simulator reports it
+
+    def _scenario(self, base, seed: int):
+        if seed == base.seed:
+            return base
+        sc = copy.copy(base)
+        sc.seed = seed
+        sc.draws = NoiseStream(seed).draws(base.n_ticks)
+        return sc
+
+    def evaluate(self, theta: np.ndarray, seeds: list[int]) -> float:
+        """log J with the given sensor-noise seeds (one per wind)."""
+        policy = self.policy_factory(np.asarray(theta, dtype=float))
+        out = []
+        q = self.settings.q_value
+        for base, seed in zip(self.scenarios, seeds):
+            sc = self._scenario(base, int(seed))
+            n = sc.n_ticks
+            if self.settings.reward == "energy":
+                m = sc.run(policy).metrics
+                mean_r = q * m["energy_elec_J"] / (self.duration_s * self.p_norm)
+                out.append(mean_r if self.settings.aggregate == "mean" else mean_r * n)
+                continue
+            res = sc.run(policy, record=not self._deficit_metric)
+            if DEFICIT_METRIC in res.metrics:
+                self._deficit_metric = True
+                m = res.metrics
+                mean_s2 = m[DEFICIT_METRIC] / (self.duration_s * self.p_norm**2)
+                mean_r = -q * mean_s2
+                out.append(mean_r if self.settings.aggregate == "mean" else mean_r * n)
+                continue
+            out.append(log_j_from_trace(res.column("u_w_m_s"), res.column("p_aero_w"),
+                                        res.column("p_elec_w"), self.settings, self.p_norm,
+                                        self.plant))
+        self.n_rollouts += 1
+        total = float(np.sum(out))
+        return total / len(out) if self.settings.aggregate == "mean" else total
+
+    def __call__(self, theta: np.ndarray, rng: np.random.Generator) -> float:
+        if self.noise:
+            seeds = [int(s) for s in rng.integers(1, 2**31 - 1, size=len(self.scenarios))]
+        else:
+            seeds = [0] * len(self.scenarios)
+        val = self.evaluate(theta, seeds)
+        return val if math.isfinite(val) else -math.inf

@@ -1,0 +1,184 @@
+"""The training stages of the paper (S1, S2) and site adaptation (S3), written as theta files.
+
+S1: step 8 m/s, 150 s, from theta_S0.  S2: sine 10 + 2 sin(0.2 t) m/s, 150 s, from theta_S1.
+S3: site adaptation from theta_S2 on TRAINING winds only (Dryden and Kaimal seeds >= 1000).
+
+Each stage runs K pseudo-marginal MH chains in parallel; each chain's point estimate is the
+mean of its last 50 samples (the paper). The stage's theta is the point estimate of the chain
+whose estimate scores best on the training winds with fixed selection seeds (SELECT_SEEDS, sensor
+noise on); every chain is kept in chains_S<k>.npz.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from learner.diagnostics import chain_diagnostics, trace_plot
+from learner.mh import POINT_ESTIMATE_LAST
+from learner.parallel import run_chains
+from learner.reward import RewardSettings, RolloutTarget
+
+STAGE_WINDS = {
+    1: (["step:8"], 150.0),
+    2: (["sine:10,2,0.2"], 150.0),
+    3: (["dryden:seed=1000", "dryden:seed=1001",
+         "kaimal:mean=8,ti=0.25,seed=1000", "kaimal:mean=7,ti=0.3,seed=1001",
+         "kaimal:mean=6,ti=0.2,seed=1002"], 150.0),
+}
+TRAINING_SEED_MIN = 1000  # random winds with seeds below this are reserved for evaluation
+SELECT_SEEDS = (101, 102, 103)
+POLICY_NAMES = {"paper": "rbf-paper", "rich": "rbf-rich"}
+
+
+def theta_s0(policy: str = "paper") -> np.ndarray:
+    from controller.policies import THETA_S0
+
+    return THETA_S0.copy() if policy == "paper" else expand_to_rich(THETA_S0)
+
+
+def expand_to_rich(theta: np.ndarray) -> np.ndarray:
+    """The paper theta as a rich theta with the same output: w_ij = w_i for every input j."""
+    theta = np.asarray(theta, dtype=float)
+    if theta.size == 42:
+        return theta.copy()
+    return np.concatenate((theta[:6], np.repeat(theta[6:12], 6)))
+
+
+def check_training_winds(winds: list[str]) -> None:
+    from plant_emulator.errors import SpecError
+
+    for w in winds:
+        if w.startswith(("dryden", "kaimal")):
+            seed = 0
+            for part in w.split(":", 1)[1].split(","):
+                k, _, v = part.partition("=")
+                if k.strip() == "seed":
+                    seed = int(v)
+            if seed < TRAINING_SEED_MIN:
+                raise SpecError(f"training wind '{w}': random winds with seed < "
+                                f"{TRAINING_SEED_MIN} are reserved for evaluation")
+
+
+@dataclass
+class StageConfig:
+    stage: int
+    iterations: int = 400
+    chains: int = 2
+    seed: int = 1
+    policy: str = "paper"
+    reward: str = "paper"
+    q: float | None = None
+    adaptive: bool = False
+    step: float = 1.0
+    noise: bool = True
+    rehearse: bool = False       # S2: keep the S1 wind in the training set (not the paper's)
+    winds: list[str] | None = None
+    duration_s: float | None = None
+    processes: int | None = None
+    progress: bool = True
+    command: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def training_winds(self) -> tuple[list[str], float]:
+        winds, duration = STAGE_WINDS[self.stage]
+        winds = list(self.winds or winds)
+        if self.rehearse and self.stage == 2 and not self.winds:
+            winds = STAGE_WINDS[1][0] + winds
+        return winds, float(self.duration_s or duration)
+
+
+def _make_target_factory(winds, duration, cfg: StageConfig):
+    from plant_emulator.params import PlantParams
+
+    settings = RewardSettings(cfg.reward, cfg.q)
+
+    def make():
+        plant = PlantParams() if cfg.noise else PlantParams().without_noise()
+        return RolloutTarget(winds, duration, plant, settings, noise=cfg.noise)
+
+    return make
+
+
+def train_stage(cfg: StageConfig, theta0: np.ndarray, out_dir: Path) -> dict:
+    """Run one stage; write theta_S<k>.json, chains_S<k>.npz, diagnostics_S<k>.json/.png."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    winds, duration = cfg.training_winds()
+    check_training_winds(winds)
+    theta0 = np.asarray(theta0, dtype=float)
+    if cfg.policy == "rich":
+        theta0 = expand_to_rich(theta0)
+    make = _make_target_factory(winds, duration, cfg)
+    t0 = time.perf_counter()
+    chains = run_chains(make, theta0, cfg.iterations, cfg.chains, cfg.seed, tag=cfg.stage,
+                        processes=cfg.processes, progress=cfg.progress,
+                        desc=f"train S{cfg.stage}", step=cfg.step, adaptive=cfg.adaptive)
+    wall = time.perf_counter() - t0
+    # selection: each chain's last-50 mean on the training winds with fixed noise seeds
+    target = make()
+    estimates = [c.point_estimate(POINT_ESTIMATE_LAST) for c in chains]
+    scores = [float(np.mean([target.evaluate(th, [s] * len(winds)) for s in SELECT_SEEDS]))
+              for th in estimates]
+    best = int(np.argmax(scores))
+    theta = estimates[best]
+    score0 = float(np.mean([target.evaluate(theta0, [s] * len(winds)) for s in SELECT_SEEDS]))
+    diag = chain_diagnostics(chains)
+    total_iters = cfg.iterations * cfg.chains
+    diag.update({
+        "stage": cfg.stage, "winds": winds, "duration_s": duration, "reward": cfg.reward,
+        "q": RewardSettings(cfg.reward, cfg.q).q_value, "policy": POLICY_NAMES[cfg.policy],
+        "adaptive": cfg.adaptive, "step": cfg.step, "seed": cfg.seed,
+        "wall_s_total": wall, "iterations_per_s": total_iters / wall,
+        "point_estimate_log_J": scores, "selected_chain": best, "log_J_theta0": score0,
+        "final_step_scale": [float(c.step[-1]) for c in chains],
+    })
+    doc = {
+        "policy": POLICY_NAMES[cfg.policy],
+        "theta": [float(x) for x in theta],
+        "version": int(cfg.stage),
+        "stage": f"S{cfg.stage}",
+        "command": cfg.command,
+        "seed": cfg.seed,
+        "iterations": cfg.iterations,
+        "chains": cfg.chains,
+        "selected_chain": best,
+        "reward": cfg.reward,
+        "q": diag["q"],
+        "normalisation": "s_t = (P_star - P_aero) / P_star(10 m/s), log J = -Q mean_t s_t^2"
+                         if cfg.reward == "paper" else
+                         "log J = Q_E mean_t P_elec / P_star(10 m/s)",
+        "adaptive": cfg.adaptive,
+        "rehearse": cfg.rehearse,
+        "step": cfg.step,
+        "noise": cfg.noise,
+        "winds": winds,
+        "duration_s": duration,
+        "acceptance": diag["acceptance"][best],
+        "acceptance_all": diag["acceptance"],
+        "log_J": scores[best],
+        "log_J_theta0": score0,
+        "point_estimate": f"mean of the last {POINT_ESTIMATE_LAST} samples",
+        "rhat_max": diag.get("rhat_max"),
+        "ess_min": diag.get("ess_min"),
+        "wall_s": wall,
+        **cfg.extra,
+    }
+    tag = f"S{cfg.stage}"
+    (out_dir / f"theta_{tag}.json").write_text(json.dumps(doc, indent=1) + "\n")
+    np.savez_compressed(out_dir / f"chains_{tag}.npz",
+                        samples=np.stack([c.samples for c in chains]),
+                        log_j=np.stack([c.log_j for c in chains]),
+                        log_j_prop=np.stack([c.log_j_prop for c in chains]),
+                        accepted=np.stack([c.accepted for c in chains]),
+                        step=np.stack([c.step for c in chains]),
+                        theta0=theta0)
+    (out_dir / f"diagnostics_{tag}.json").write_text(json.dumps(diag, indent=1) + "\n")
+    trace_plot(chains, out_dir / f"trace_{tag}.png",
+               f"{tag} {POLICY_NAMES[cfg.policy]} reward={cfg.reward} K={cfg.chains} "
+               f"acc={diag['acceptance_mean']:.2f}")
+    return doc

@@ -1,0 +1,50 @@
+"""`bench reproduce`: report.md, results.json and figures on a shortened protocol."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+
+def test_reproduce_small_protocol_writes_report(tmp_path):
+    from learner.report import reproduce
+
+    r = reproduce(tmp_path, theta_dir=None, processes=2, progress=False, oracle="none",
+                  duration_s=40.0, seeds=[1, 2], held=["dryden:seed=11", "kaimal:mean=8,ti=0.25,seed=1"],
+                  onset_s=30.0)
+    text = (tmp_path / "report.md").read_text()
+    for section in ("Step 10 m/s onset", "paper's Dryden", "energy_error_J", "stages side by side",
+                    "Held-out", "paper's numbers beside ours"):
+        assert section in text
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert set(doc["ten_seeds"]) >= {"rlmcmc", "mppt1", "mppt2", "kw2", "S0", "S2"}
+    assert doc["onset"]["oracle"]["error"]               # skipped, and said so
+    assert set(doc["dryden_seeds"]["kw2"]) == {"1", "2"}
+    assert doc["heldout"]["winds"]["dryden:seed=11"]["kw2"]["ratio_elec_to_kw2"] == 1.0
+    for png in ("onset_step10.png", "dryden_seed1.png", "ten_seeds_energy_error.png"):
+        assert (tmp_path / png).stat().st_size > 5000
+    assert doc["learning_check"]["S2"]["S0"] is True
+
+
+def test_reproduce_bad_input_is_one_line_exit_2(tmp_path, capsys):
+    from bench.cli import main
+
+    assert main(["reproduce", "--out", str(tmp_path), "--extra", "nonsense"]) == 2
+    assert main(["reproduce", "--out", str(tmp_path), "--extra", "S2=x.json"]) == 2
+    assert main(["reproduce", "--out", str(tmp_path), "--thetas", str(tmp_path / "no")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3
+
+
+@pytest.mark.slow
+def test_reproduce_oracle_on_a_short_step(tmp_path):
+    pytest.importorskip("controller.oracle")
+    from learner.report import reproduce
+
+    r = reproduce(tmp_path, progress=False, oracle="all", duration_s=20.0, seeds=[1],
+                  held=["dryden:seed=11"], onset_s=20.0)
+    o = r["onset"]["oracle"]
+    assert "error" not in o, o
+    assert o["energy_elec_J"] >= 0.95 * r["onset"]["kw2"]["energy_elec_J"]
+    assert "ratio_elec_to_oracle" in r["dryden_paper_wind"]["kw2"]
