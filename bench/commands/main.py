@@ -53,6 +53,14 @@ def summary_table(rows: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def sim_time_s(tick16: list[int], dt_s: float) -> "np.ndarray":
+    """Simulated time [s] from the measurement frames' 16-bit tick counters, unwrapped."""
+    import numpy as np
+
+    steps = np.diff(np.asarray(tick16, dtype=np.int64)) % 65536
+    return np.concatenate(([tick16[0]], tick16[0] + np.cumsum(steps))) * dt_s
+
+
 def plot_logs(logs: dict[str, list[str]], wind: str, path: Path) -> Path:
     """Measured power, rotor speed and load current of each bus run, read back from its MCAP."""
     import matplotlib
@@ -67,24 +75,25 @@ def plot_logs(logs: dict[str, list[str]], wind: str, path: Path) -> Path:
     plant = PlantParams()
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     for i, (name, files) in enumerate(logs.items()):
-        a = read_decoded(files, "PlantMeasA")
-        b = read_decoded(files, "PlantMeasB")
-        t0 = a[0][0]
-        ta = (np.array([t for t, _ in a]) - t0) * 1e-9
-        tb = (np.array([t for t, _ in b]) - t0) * 1e-9
-        u = np.array([m["U_w"] for _, m in a])
+        a = [m for _, m in read_decoded(files, "PlantMeasA")]
+        b = [m for _, m in read_decoded(files, "PlantMeasB")]
+        ta = sim_time_s([m["MeasA_Tick16"] for m in a], plant.dt_control_s)
+        tb = sim_time_s([m["MeasB_Tick16"] for m in b], plant.dt_control_s)
         if i == 0:
+            raw = np.array([m["U_w"] for m in a])
+            box = np.ones(100)
+            u = np.convolve(raw, box, mode="same") / np.convolve(np.ones_like(raw), box, mode="same")
             axes[0].plot(ta, plant.rho_kg_m3 * CP_STAR * plant.r_r_m * plant.l_b_m * u**3, "k--",
-                         lw=0.8, label="P* from measured U_w")
+                         lw=0.8, label="P* of measured U_w (1 s mean)")
             axes[1].plot(ta, LAMBDA_STAR * u / plant.r_r_m, "k--", lw=0.8, label="omega*")
-        p_el = np.array([m["I_L"] * m["V_L"] for _, m in b])
+        p_el = np.array([m["I_L"] * m["V_L"] for m in b])
         axes[0].plot(tb, p_el, lw=0.8, label=f"{name}: V_L I_L")
-        axes[1].plot(ta, [m["Omega_r"] for _, m in a], lw=0.8, label=name)
-        axes[2].plot(tb, [m["I_L"] for _, m in b], lw=0.8, label=name)
+        axes[1].plot(ta, [m["Omega_r"] for m in a], lw=0.8, label=name)
+        axes[2].plot(tb, [m["I_L"] for m in b], lw=0.8, label=name)
     axes[0].set_ylabel("power [W]")
     axes[1].set_ylabel("omega_r [rad/s]")
     axes[2].set_ylabel("I_L [A]")
-    axes[2].set_xlabel("bus time [s] (lockstep: wall clock)")
+    axes[2].set_xlabel("simulated time [s] (from the frames' tick counters)")
     axes[0].set_title(f"{wind}: measurements as logged on the bus (MCAP)")
     for ax in axes:
         ax.grid(alpha=0.3)
