@@ -22,7 +22,7 @@ from plant_emulator.kernels import (
     A_SIZE, S_IL, S_OMEGA, S_SIZE, advance, load_voltage, measure, realised_current, aero_torque,
 )
 from plant_emulator.noise import NoiseStream
-from plant_emulator.params import PlantParams
+from plant_emulator.params import P_CPSTAR, P_LB, P_R, P_RHO, PlantParams
 from plant_emulator.plant import metrics_from
 from plant_emulator.wind import Wind, parse_wind
 
@@ -34,14 +34,22 @@ T_T, T_U, T_W, T_I, T_V, T_IREF, T_PA, T_PE, T_ZU, T_ZW, T_DU, T_DW, T_F, T_SIZE
 
 @njit(cache=True)
 def rollout_kernel(p, wind, spc, dt, n_ticks, noise_sd, draws, quant, i_quant, kind, prm, st,
-                   ex, ef, gains, n_gain, state, acc, trace):
-    """Run n_ticks control periods; trace has n_ticks rows, or 0 rows for no trace."""
+                   ex, ef, gains, n_gain, state, acc, trace) -> float:
+    """Run n_ticks control periods; trace has n_ticks rows, or 0 rows for no trace.
+
+    Returns the sum over ticks of (P_star - P_aero)^2 dt_ctrl [W^2 s] at the tick starts, the
+    paper's reward state s_t = P_star - P_aero, so a learner needs no trace for it.
+    """
     z = np.empty(4)
     est = np.zeros(6)
     record = trace.shape[0] > 0
     dt_ctrl = spc * dt
+    k_star = p[P_RHO] * p[P_CPSTAR] * p[P_R] * p[P_LB]
+    deficit = 0.0
     for k in range(n_ticks):
         u = wind[k * spc]
+        d = k_star * u * u * u - aero_torque(state[S_OMEGA], u, p) * state[S_OMEGA]
+        deficit += d * d * dt_ctrl
         measure(state, u, noise_sd, draws[k], quant, p, z)
         estimator_step(ex, ef, gains, n_gain, k, z, est)
         i_ref = policy_step(kind, prm, st, k, z, est)
@@ -64,6 +72,7 @@ def rollout_kernel(p, wind, spc, dt, n_ticks, noise_sd, draws, quant, i_quant, k
             trace[k, 11] = est[5]
             trace[k, 12] = state[3]
         advance(state, acc, i_ref, wind, k * spc, spc, dt, p)
+    return deficit
 
 
 @dataclass
@@ -125,10 +134,11 @@ class Scenario:
         state[S_IL] = self.plant.i_l0_a
         acc = np.zeros(A_SIZE)
         trace = np.zeros((self.n_ticks if record else 0, T_SIZE))
-        rollout_kernel(self.p, self.u, self.spc, self.dt, self.n_ticks, self.noise_sd, self.draws,
+        deficit = rollout_kernel(self.p, self.u, self.spc, self.dt, self.n_ticks, self.noise_sd, self.draws,
                        self.quant, self.plant.quant.i_ref_a, policy.kind, policy.prm,
                        policy.initial_state(), np.zeros((4, 3)), est.f, est.gains, est.n_gain,
                        state, acc, trace)
         metrics = metrics_from(acc, state, self.p, self.n_ticks * self.plant.dt_control_s)
+        metrics["power_deficit_sq_W2s"] = deficit
         metrics["controller"] = policy.name
         return RunResult(metrics, trace if record else None)

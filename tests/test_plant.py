@@ -147,3 +147,14 @@ def test_measurements_are_quantised_to_the_bus_resolution(plant):
     z_u = result.column("z_u_w_m_s")
     assert np.allclose(np.round(z_u / 0.01) * 0.01, z_u, atol=1e-12)
     assert np.std(z_u - 10.0) == pytest.approx(0.2, rel=0.1)
+
+
+def test_power_deficit_metric_equals_the_trace_sum(plant):
+    """The paper's reward state, accumulated in the kernel, equals the sum over the trace."""
+    from plant_emulator.params import CP_STAR
+
+    result = Scenario("sine:10,2,0.2", 30.0, plant, seed=5).run("kw2", record=True)
+    u = result.column("u_w_m_s")
+    p_star = plant.rho_kg_m3 * CP_STAR * plant.r_r_m * plant.l_b_m * u**3
+    want = np.sum((p_star - result.column("p_aero_w")) ** 2) * plant.dt_control_s
+    assert result.metrics["power_deficit_sq_W2s"] == pytest.approx(want, rel=1e-12)
