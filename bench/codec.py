@@ -148,10 +148,16 @@ class Decoder:
                             if accept is None or i.name in accept}
         self._last: dict[int, int] = {}
         self._candidate: dict[int, int] = {}
+
         self.rejects: Counter[str] = Counter({r: 0 for r in REJECT_REASONS})
         self.received = 0
         self.accepted = 0
         self.ignored = 0
+
+    @property
+    def accepted_ids(self) -> frozenset[int]:
+        """Frame IDs of the messages this decoder decodes."""
+        return frozenset(self._accept_ids)
 
     @property
     def rejected(self) -> int:

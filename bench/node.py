@@ -61,8 +61,20 @@ class Node(can.Listener):
         self._send_lock = threading.Lock()
 
     # ---- life cycle ---------------------------------------------------------------------------
+    def kernel_filters(self) -> list[dict] | None:
+        """SocketCAN receive filters for the consumed frame IDs (None: receive everything).
+
+        Only on SocketCAN, where the kernel applies them; elsewhere python-can would filter in
+        software and hide foreign frames from the decoder's reject counters.
+        """
+        if self.consumes is None or self.bus_config.interface != "socketcan":
+            return None
+        return [{"can_id": fid, "can_mask": 0x7FF, "extended": False}
+                for fid in sorted(self.decoder.accepted_ids)]
+
     def start(self) -> None:
-        self._bus = self.bus_config.open()
+        filters = self.kernel_filters()
+        self._bus = self.bus_config.open(**({"can_filters": filters} if filters else {}))
         self._notifier = can.Notifier(self._bus, [self], timeout=0.05)
 
     def stop(self) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -20,6 +21,21 @@ from bench import guest
 VCAN_TESTS = "tests/vcan"
 GUEST_SUGGESTION = ("run SocketCAN work in a qemu guest instead: bench vm -- COMMAND "
                     "(or bench vcan test)")
+# The numba kernels the vcan tests' `bench simulate` and `bench run` processes load (plant,
+# estimator, policies): compiled on the host with the guest's numba settings first, so the guest
+# loads them from the cache instead of compiling them under TCG. stdout is dropped (one metrics
+# object each), stderr is kept.
+PREWARM_RUNS = (
+    "simulate --wind dryden:seed=1 --controller kw2 --duration 1 --json",
+    "run --interface virtual --wind dryden:seed=1 --controller kw2 --duration 1 --json",
+)
+
+
+def prewarm_commands() -> list[str]:
+    """`bench vm --prewarm` commands (shell lines) for the vcan tests."""
+    python = shlex.quote(sys.executable)
+    return [shlex.join(["sh", "-c", f"{python} -m bench {args} >/dev/null"])
+            for args in PREWARM_RUNS]
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -91,7 +107,7 @@ def test(args: argparse.Namespace) -> int:
         return subprocess.run(_pytest(extra), cwd=guest.REPO).returncode
     sys.stderr.write(f"bench vcan: host SocketCAN unusable ({problem}); using the qemu guest\n")
     try:
-        return guest.run(_pytest(extra))
+        return guest.run(_pytest(extra), prewarm_commands=prewarm_commands())
     except guest.GuestUnavailable as exc:
         sys.stderr.write(f"bench vcan: no guest either ({exc}); the vcan tests will skip\n")
         return subprocess.run(_pytest(extra), cwd=guest.REPO).returncode
