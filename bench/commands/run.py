@@ -109,15 +109,10 @@ def make_controller_node(spec: BenchSpec, bus, scenario=None, policy=None):
 
 
 def make_recorder_node(bus, path: str, metadata: dict):
-    """A Node around bench/recorder.py's McapRecorder (every raw frame + decoded channels), or
-    None (with a notice) when the recorder is not available."""
-    try:
-        from bench.recorder import McapRecorder
-    except ImportError:
-        sys.stderr.write("bench run: bench/recorder.py is not available; not recording\n")
-        return None
+    """A Node around bench/recorder.py's McapRecorder (every raw frame + decoded channels)."""
     from bench.codec import database
     from bench.node import Node
+    from bench.recorder import McapRecorder
 
     class RecorderNode(Node):
         role = "recorder"
@@ -134,7 +129,18 @@ def make_recorder_node(bus, path: str, metadata: dict):
             except Exception:  # noqa: BLE001 - a full disk must not stop the bench
                 self.write_errors += 1
 
-        def close(self):
+        def close(self, drain_s: float = 1.0):
+            """Record what is still queued on the socket (a recorder that fell behind), for at
+            most drain_s of wall time, then close the bus and finish the MCAP."""
+            if self._notifier is not None:
+                self._notifier.stop(timeout=1.0)
+                self._notifier = None
+            deadline = time.monotonic() + drain_s
+            while self._bus is not None and time.monotonic() < deadline:
+                msg = self._bus.recv(timeout=0.05)
+                if msg is None:
+                    break
+                self.on_message_received(msg)
             super().close()
             self.recorder.close()
 
@@ -277,9 +283,7 @@ class _ThreadSupervisor:
         self.controllers.append(ctrl)
         self._start(ctrl)
         if self.log:
-            rec = make_recorder_node(self.bus, self.log, self.metadata)
-            if rec is not None:
-                self._start(rec)
+            self._start(make_recorder_node(self.bus, self.log, self.metadata))
         if faults:
             self._start(Injector.make(self.bus, faults, self))
         plant = make_plant_node(self.spec, self.bus, self.scenario)
@@ -329,10 +333,6 @@ def _child_main(role: str) -> int:
         node = make_controller_node(spec, bus)
     else:
         node = make_recorder_node(bus, conf["log"], conf["metadata"])
-        if node is None:
-            out.write("READY\nREPORT {}\n")
-            out.flush()
-            return 0
 
     def watch_stdin():
         for line in sys.stdin:
