@@ -148,7 +148,6 @@ class Decoder:
                             if accept is None or i.name in accept}
         self._last: dict[int, int] = {}
         self._candidate: dict[int, int] = {}
-
         self.rejects: Counter[str] = Counter({r: 0 for r in REJECT_REASONS})
         self.received = 0
         self.accepted = 0
