@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import statistics
 import subprocess
@@ -75,7 +74,3 @@ def collect() -> dict:
     else:
         figures["mh_iterations_per_s"] = mh_iterations_per_s()
     return figures
-
-
-def to_json(figures: dict) -> str:
-    return json.dumps(figures)

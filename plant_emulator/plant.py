@@ -10,8 +10,8 @@ import numpy as np
 
 from plant_emulator.kernels import (
     A_EAERO, A_ECU, A_EELEC, A_EFRIC, A_ESTAR, A_MAXI, A_MAXV, A_MAXW, A_SIZE, F_CMD_TIMEOUT,
-    F_OVERSPEED, F_OVERVOLTAGE, S_FAULTS, S_IL, S_OMEGA, S_PROT, S_SIZE, advance, load_voltage,
-    measure, realised_current,
+    F_OVERSPEED, F_OVERVOLTAGE, S_FAULTS, S_IL, S_OMEGA, S_PROT, S_SIZE, advance,
+    measure,
 )
 from plant_emulator.noise import NoiseStream
 from plant_emulator.params import P_J, PlantParams
@@ -95,12 +95,6 @@ class Plant:
         measure(self.state, u, self.noise_sd, self.noise.tick(self.tick), self.quant, self.p,
                 self._z)
         return self._z.copy()
-
-    def true_signals(self) -> tuple[float, float, float]:
-        """(omega_r [rad/s], I_L [A], V_L [V]) of the true state."""
-        omega = self.state[S_OMEGA]
-        i = realised_current(omega, self.state[S_IL], self.p)
-        return omega, i, load_voltage(omega, i, self.p)
 
     def step(self, i_ref_a: float) -> np.ndarray:
         """Hold I_L_ref [A] for one control period; return the next measurement."""

@@ -7,7 +7,6 @@ import json
 import math
 import sys
 
-from plant_emulator.errors import SpecError
 from plant_emulator.params import PlantParams
 
 
@@ -53,8 +52,3 @@ def print_metrics(metrics: dict, as_json: bool, keys: tuple[str, ...] | None = N
         value = metrics[key]
         text = f"{value:.6g}" if isinstance(value, float) else str(value)
         print(f"  {key:<22} {text}")
-
-
-def check_spec(condition: bool, message: str) -> None:
-    if not condition:
-        raise SpecError(message)
