@@ -17,6 +17,7 @@ dryden:seed=2 (true RMS 0.13; its 5 s noise holds make kinks no filter follows);
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -99,6 +100,29 @@ def estimator_step(x: np.ndarray, f: np.ndarray, gains: np.ndarray, n_gain: np.n
     est[5] = x[1, 1]
 
 
+@functools.lru_cache(maxsize=16)
+def gain_table(dt: float, sd: tuple[float, ...], quant: tuple[float, ...],
+               settings: EstimatorSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Gains of all four signals, (4, n_max, 3), and the valid rows per signal.
+
+    Depends on the settings only, not on data, so it is computed once per setting (every
+    Scenario and controller builds an estimator); the arrays are shared and read-only.
+    """
+    seqs = []
+    for s in range(N_SIG):
+        r = sd[s] ** 2 + quant[s] ** 2 / 12.0
+        p0 = np.diag([r, settings.rate_sd0[s] ** 2, settings.acc_sd0[s] ** 2])
+        seqs.append(gain_sequence(dt, r, settings.q[s], p0, settings.max_gain_steps))
+    gains = np.zeros((N_SIG, max(len(g) for g in seqs), 3))
+    n_gain = np.zeros(N_SIG, dtype=np.int64)
+    for s, g in enumerate(seqs):
+        gains[s, : len(g)] = g
+        n_gain[s] = len(g)
+    gains.flags.writeable = False
+    n_gain.flags.writeable = False
+    return gains, n_gain
+
+
 class StateEstimator:
     """The controller's estimator: plain object, numba kernel beneath (units SI)."""
 
@@ -107,19 +131,8 @@ class StateEstimator:
         self.settings = settings or EstimatorSettings()
         self.dt_s = plant.dt_control_s
         sd = self.settings.noise_sd or tuple(PlantParams().noise.as_array())
-        quant = plant.quant.measurement_array()
-        seqs = []
-        for s in range(N_SIG):
-            r = sd[s] ** 2 + quant[s] ** 2 / 12.0
-            p0 = np.diag([r, self.settings.rate_sd0[s] ** 2, self.settings.acc_sd0[s] ** 2])
-            seqs.append(gain_sequence(self.dt_s, r, self.settings.q[s], p0,
-                                      self.settings.max_gain_steps))
-        n_max = max(len(g) for g in seqs)
-        self.gains = np.zeros((N_SIG, n_max, 3))
-        self.n_gain = np.zeros(N_SIG, dtype=np.int64)
-        for s, g in enumerate(seqs):
-            self.gains[s, : len(g)] = g
-            self.n_gain[s] = len(g)
+        self.gains, self.n_gain = gain_table(self.dt_s, tuple(sd),
+                                             tuple(plant.quant.measurement_array()), self.settings)
         self.f = transition(self.dt_s)
         self.x = np.zeros((N_SIG, 3))
         self.est = np.zeros(6)
