@@ -115,6 +115,10 @@ class PlantNode(Node):
         self.encoder.encode("PlantMeasA", {"U_w": 0.0, "Omega_r": 0.0, "MeasA_Tick16": 0},
                             counter=0)
 
+    def stop(self) -> None:
+        super().stop()
+        self._event.set()
+
     # ---- frames in -----------------------------------------------------------------------------
     def on_frame(self, name: str, signals: dict, msg) -> None:
         if name == "CtrlStatus":
@@ -186,7 +190,9 @@ class PlantNode(Node):
 
     def _run_lockstep(self) -> None:
         """Ticks advance in the Notifier thread as soon as the command arrives (one thread
-        hand-off less per tick); this thread only applies the timeouts."""
+        hand-off less per tick); this thread only applies the timeouts: it sleeps until the
+        deadline of the tick it saw and is woken early only by stop() or the end of the wind,
+        never per tick (a wake-up per tick costs a GIL hand-off on the critical path)."""
         with self._lock:
             self._z = self.plant.measure()
             self._i_ref = 0.0
@@ -200,8 +206,7 @@ class PlantNode(Node):
                 wait = self.safe_wait_s if (self.safe and not self._probe) else self.timeout_s
                 left = self._t_pub_k + wait - time.perf_counter()
             if left > 0:
-                self._event.wait(left)  # set at the end of every tick, or by stop()
-                self._event.clear()
+                self._event.wait(left)  # set when the wind ends or by stop(), not per tick
                 continue
             with self._lock:
                 if self._waiting == k and not self.plant.done:
@@ -243,7 +248,8 @@ class PlantNode(Node):
         self._z = self.plant.step(i)
         if not self.plant.done and not self.stopping.is_set():
             self._begin_tick()
-        self._event.set()
+        else:
+            self._event.set()
 
     _probe = False
     _t_pub_k = 0.0
