@@ -16,12 +16,9 @@
   bounds before handing out a whole block.
 
 E2E protection (frames with ``<Name>_CRC`` and ``<Name>_Counter`` signals): AUTOSAR E2E profile 2
-as :func:`cantools.autosar.end_to_end.compute_profile2_crc` defines it: byte 0 = CRC-8
-(polynomial 0x2F, CRC8H2F) over bytes 1..7 and the data ID, byte 1 bits 0..3 = counter 0..15.
-The data ID is the frame ID's low byte, so a frame copied onto another ID fails its CRC.
-:func:`profile2_crc` computes the same value from a 256-entry table of the register update
-derived from crccheck's Crc8Autosar (the bitwise implementation cantools calls, 6 us a frame;
-the table takes under 1 us); ``tests/test_codec.py`` checks the two agree on random payloads.
+as implemented by :mod:`cantools.autosar.end_to_end`: byte 0 = CRC-8 (polynomial 0x2F, CRC8H2F)
+over bytes 1..7 and the data ID, byte 1 bits 0..3 = counter 0..15. The data ID is the frame ID's
+low byte, so a frame copied onto another ID fails its CRC.
 
 Counter rule (receiver): accept when the counter advanced by 1 .. 1 + MAX_LOST; a repeated counter
 is rejected; after a jump (a sender restarted) the first frame is rejected and the next one that
@@ -45,7 +42,7 @@ from pathlib import Path
 
 import can
 import cantools
-import crccheck
+from cantools.autosar.end_to_end import compute_profile2_crc
 
 DBC_PATH = Path(__file__).resolve().parent.parent / "dbc" / "vawt.dbc"
 REJECT_REASONS = ("bad_crc", "bad_counter", "bad_dlc", "out_of_range", "unknown_id")
@@ -72,25 +69,6 @@ def cycle_time_s(name: str) -> float | None:
     return ms / 1000.0 if ms else None
 
 
-def _crc8h2f_table() -> bytes:
-    """T[b]: the CRC-8H2F register after shifting in byte b from 0 (crccheck's Crc8Autosar has
-    init 0xFF and output xor 0xFF; calc(b, initvalue=0) ^ 0xFF undoes the output xor)."""
-    calc = crccheck.crc.Crc8Autosar.calc
-    return bytes(calc(bytes([b]), initvalue=0) ^ 0xFF for b in range(256))
-
-
-_CRC8H2F = _crc8h2f_table()
-
-
-def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
-    """AUTOSAR E2E profile 2 CRC of an 8-byte payload: CRC8H2F over payload[1:] + data_id."""
-    t = _CRC8H2F
-    c = 0xFF
-    for b in payload[1:]:
-        c = t[c ^ b]
-    return t[c ^ data_id] ^ 0xFF
-
-
 @dataclass
 class _MsgInfo:
     msg: cantools.database.can.Message
@@ -99,7 +77,6 @@ class _MsgInfo:
     counter_signal: str | None
     data_id: int
     limits: tuple[tuple[str, float, float], ...]  # checked on decode (half a step of slack)
-    ranges: tuple[tuple[str, float, float], ...]  # checked on strict encode (the DBC's [min, max])
 
     @property
     def e2e(self) -> bool:
@@ -113,15 +90,14 @@ def _infos(path: str | Path = DBC_PATH) -> dict[int, _MsgInfo]:
         names = {s.name for s in m.signals}
         crc = f"{m.name}_CRC" if f"{m.name}_CRC" in names else None
         ctr = f"{m.name}_Counter" if f"{m.name}_Counter" in names else None
-        limits, ranges = [], []
+        limits = []
         for s in m.signals:
             if s.name in (crc, ctr) or s.minimum is None or s.maximum is None:
                 continue
             slack = 0.5 * abs(s.scale)
             limits.append((s.name, s.minimum - slack, s.maximum + slack))
-            ranges.append((s.name, s.minimum, s.maximum))
         infos[m.frame_id] = _MsgInfo(m, m.name, crc, ctr if crc else None, m.frame_id & 0xFF,
-                                     tuple(limits), tuple(ranges))
+                                     tuple(limits))
     return infos
 
 
@@ -141,16 +117,9 @@ class Encoder:
         """Encode (strict) and protect; ``values`` holds every signal but CRC and counter.
 
         ``counter`` overrides the rolling counter, ``strict=False`` lets an out-of-range value
-        through (both for fault injection only). Strict = every signal within the DBC's
-        [minimum, maximum], checked here (cantools' own strict check costs 5 us a frame, more
-        than the encoding); every DBC range lies within its signal's raw bit range (a test).
+        through (both for fault injection only).
         """
         info = self._by_name[name]
-        if strict:
-            for sig, lo, hi in info.ranges:
-                if not lo <= values[sig] <= hi:
-                    raise cantools.database.EncodeError(
-                        f"{name}.{sig} = {values[sig]} is outside [{lo}, {hi}]")
         if info.e2e:
             if counter is None:
                 counter = self._counters.get(name, -1) + 1 & 0xF
@@ -158,9 +127,9 @@ class Encoder:
             values = dict(values)
             values[info.crc_signal] = 0
             values[info.counter_signal] = counter
-        data = bytearray(info.msg.encode(values, scaling=True, strict=False))
+        data = bytearray(info.msg.encode(values, scaling=True, strict=strict))
         if info.e2e:
-            data[0] = profile2_crc(data, info.data_id)
+            data[0] = compute_profile2_crc(bytes(data), info.data_id)
         return can.Message(arbitration_id=info.msg.frame_id, data=data, is_extended_id=False,
                            dlc=len(data))
 
@@ -219,7 +188,7 @@ class Decoder:
         if msg.is_fd or len(data) != 8 or msg.dlc != 8:
             self._reject("bad_dlc")
             return None
-        if info.e2e and profile2_crc(data, info.data_id) != data[0]:
+        if info.e2e and compute_profile2_crc(bytes(data), info.data_id) != data[0]:
             self._reject("bad_crc")
             return None
         try:

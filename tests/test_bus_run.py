@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
+import threading
 
 import pytest
 
@@ -264,3 +266,20 @@ def test_ctrl_c_stops_cleanly_with_partial_metrics():
     assert proc.returncode == 130, err
     doc = json.loads(out)
     assert doc["interrupted"] is True and 0 < doc["ticks"] < 10000
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="no CPU affinity on this OS")
+def test_thread_nodes_share_one_cpu_and_the_callers_cpus_come_back(bus):
+    """Threads on `virtual` share one GIL: they run on one CPU (no cross-core hand-offs)."""
+    from bench.commands.run import _OneCpu
+
+    before = os.sched_getaffinity(0)
+    seen = []
+    with _OneCpu() as cpu:
+        t = threading.Thread(target=lambda: seen.append(os.sched_getaffinity(0)))
+        t.start()
+        t.join()
+    assert cpu in before and seen == [{cpu}]
+    assert os.sched_getaffinity(0) == before
+    result = run_bench(BenchSpec("step:10", "kw2", 0.2), bus)
+    assert result["bus"]["cpu"] in before and os.sched_getaffinity(0) == before

@@ -12,11 +12,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from cantools.autosar.end_to_end import compute_profile2_crc
 
 from bench.codec import (
     DBC_PATH, MAX_LOST, REJECT_REASONS, Decoder, Encoder, ParamAssembler, cycle_time_s, database,
-    param_block_frames, profile2_crc,
+    param_block_frames,
 )
 from plant_emulator.params import Quantisation
 
@@ -109,25 +108,6 @@ def test_strict_encode_raises_on_out_of_range():
         Encoder().encode("CtrlCommand", {"I_L_ref": 31.0, "TickEcho": 1})
     with pytest.raises(cantools.database.EncodeError, match="TickEcho"):
         Encoder().encode("CtrlCommand", {"I_L_ref": 1.0, "TickEcho": -1})
-
-
-def test_dbc_ranges_lie_within_the_raw_bit_ranges():
-    """The strict encode checks the DBC [min, max]; that must imply the raw value fits its bits."""
-    for m in database().messages:
-        for s in m.signals:
-            if s.minimum is None or s.maximum is None:
-                continue
-            raw_lo, raw_hi = ((-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed
-                              else (0, (1 << s.length) - 1))
-            for v in (s.minimum, s.maximum):  # integer signals exactly (SegData has 56 bits)
-                raw = v - s.offset if s.scale == 1 else round((v - s.offset) / s.scale)
-                assert raw_lo <= raw <= raw_hi, (m.name, s.name, v)
-
-
-@settings(max_examples=500, deadline=None)
-@given(st.binary(min_size=8, max_size=8), st.integers(0, 255))
-def test_table_crc_equals_cantools_profile2(payload, data_id):
-    assert profile2_crc(payload, data_id) == compute_profile2_crc(payload, data_id)
 
 
 def _cmd(enc: Encoder, tick: int = 1, **kw) -> can.Message:

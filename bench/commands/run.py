@@ -13,6 +13,7 @@ list) is what the command and the tests call.
 from __future__ import annotations
 
 import argparse
+import os
 import random
 import signal
 import sys
@@ -238,8 +239,32 @@ class Injector:
 
 # ---- supervisors -------------------------------------------------------------------------------
 
+class _OneCpu:
+    """Context manager: the calling thread, and every thread it starts, on one CPU.
+
+    Decision: the node threads share one GIL, so a second core buys them nothing; it only turns
+    every frame hand-off into a cross-core wake-up. Measured on this 2-core machine, 150 s Dryden
+    lockstep: 21x real time on both cores, 65x on one. The CPU is ``pid mod n`` of the allowed
+    ones, so parallel runs spread out; the calling thread's CPU set is restored on exit. No-op
+    where the OS has no ``sched_setaffinity``.
+    """
+
+    def __enter__(self) -> int | None:
+        self._saved = None
+        if not hasattr(os, "sched_setaffinity"):
+            return None
+        self._saved = os.sched_getaffinity(0)
+        cpu = sorted(self._saved)[os.getpid() % len(self._saved)]
+        os.sched_setaffinity(0, {cpu})
+        return cpu
+
+    def __exit__(self, *exc) -> None:
+        if self._saved is not None:
+            os.sched_setaffinity(0, self._saved)
+
+
 class _ThreadSupervisor:
-    """All nodes as threads of this process (python-can's `virtual` bus)."""
+    """All nodes as threads of this process (python-can's `virtual` bus), on one CPU (_OneCpu)."""
 
     def __init__(self, spec: BenchSpec, bus, log: str | None, metadata: dict):
         self.spec, self.bus = spec, bus
@@ -279,6 +304,10 @@ class _ThreadSupervisor:
             self._start(node)
 
     def run(self, faults: list[Fault]) -> tuple[dict, list[dict], bool]:
+        with _OneCpu() as self.cpu:
+            return self._run(faults)
+
+    def _run(self, faults: list[Fault]) -> tuple[dict, list[dict], bool]:
         ctrl = make_controller_node(self.spec, self.bus, policy=self.policy)
         self.controllers.append(ctrl)
         self._start(ctrl)
@@ -522,7 +551,8 @@ def run_bench(spec: BenchSpec, bus, faults: list[Fault] | None = None, log: str 
         "wall_total_s": wall_total,
         "speedup": (plant_rep["ticks"] * spec.plant_params().dt_control_s / plant_rep["run_wall_s"]
                     if plant_rep["run_wall_s"] else None),
-        "bus": dict(bus.as_json(), nodes="threads" if threads else "processes"),
+        "bus": dict(bus.as_json(), nodes="threads" if threads else "processes",
+                    **({"cpu": sup.cpu} if threads else {})),
         "interrupted": interrupted,
         "nodes": [plant_rep | {"metrics": None}] + others,
     })
