@@ -32,6 +32,7 @@ caught and counted (``listener_errors``): nothing a peer sends crashes a node.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections import Counter
@@ -161,14 +162,16 @@ class Node(can.Listener):
         }
 
 
-def sleep_until(t_wall: float) -> None:
-    """Sleep until perf_counter() >= t_wall: coarse sleep, then a short spin (sub-ms accuracy)."""
-    while True:
-        left = t_wall - time.perf_counter()
-        if left <= 0:
-            return
-        if left > 0.0015:
-            time.sleep(left - 0.001)
-        elif left > 0.0002:
-            time.sleep(0)
-        # else: spin
+def wait_until(t_wall: float) -> None:
+    """Busy-wait until perf_counter() >= t_wall, yielding the CPU on every turn.
+
+    ``os.sched_yield`` releases the GIL and lets every runnable thread of the CPU run, so the
+    other nodes are not held up. Decision: no sleep at all. On this project's virtual machines a
+    sleeping thread wakes late when its idle vCPU has been halted (an 8 ms ``time.sleep``
+    overshoots by 0.19 ms median, 10 ms at the 99th percentile, 42 ms max); a realtime plant that
+    sleeps between periods missed 2-4x more deadlines than one that yields (60 s runs in
+    docs/performance.md). The cost: one busy core for the duration of a realtime run.
+    """
+    clock, yield_cpu = time.perf_counter, os.sched_yield
+    while clock() < t_wall:
+        yield_cpu()

@@ -1,4 +1,5 @@
-"""Benchmarks behind `bench perf`: compiled rollout speed against the same code uncompiled."""
+"""Benchmarks behind `bench perf`: compiled rollout speed against the same code uncompiled, and
+how often the machine itself stalls a busy thread (what bounds realtime bench runs)."""
 
 from __future__ import annotations
 
@@ -50,6 +51,33 @@ def uncompiled_rollout_s(sim_s: float = 1.5) -> float:
     return float(out.stdout.strip().splitlines()[-1]) * ROLLOUT_S / sim_s
 
 
+def host_stalls(seconds: float = 3.0, threshold_s: float = 0.0005) -> dict:
+    """How often this machine takes the CPU away from a busy thread: a tight loop reads the
+    clock for ``seconds`` and counts the gaps between reads longer than ``threshold_s``.
+
+    On a bare-metal idle machine gaps are rare and short; on a virtual machine whose host
+    deschedules it they bound what a realtime run can reach (a gap longer than the 10 ms
+    control period is a deadline miss whatever the bench does).
+    """
+    gaps = []
+    clock = time.perf_counter
+    last = t0 = clock()
+    end = t0 + seconds
+    while last < end:
+        now = clock()
+        if now - last > threshold_s:
+            gaps.append(now - last)
+        last = now
+    g = np.array(gaps)
+    span = last - t0
+    return {
+        "host_stalls_over_2ms_per_s": float(np.sum(g > 0.002) / span),
+        "host_stalls_over_10ms_per_s": float(np.sum(g > 0.010) / span),
+        "host_stall_max_ms": float(g.max() * 1e3) if g.size else 0.0,
+        "host_stalled_fraction": float(g.sum() / span),
+    }
+
+
 def collect() -> dict:
     """All figures of `bench perf --json`."""
     from plant_emulator.params import PlantParams
@@ -66,6 +94,7 @@ def collect() -> dict:
         "python_rollout_ms_150s": python_s * 1e3,
         "python_steps_per_s": steps / python_s,
         "speedup_vs_python": python_s / median,
+        **host_stalls(),
     }
     try:
         from learner.perf import mh_iterations_per_s

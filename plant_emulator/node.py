@@ -14,7 +14,10 @@ Timing modes (bus.md):
 * realtime: period k+1 starts at t0 + (k+1) 10 ms of wall clock and the node never waits; at that
   boundary it integrates period k with the newest valid command (TickEcho > the last applied one),
   then publishes z_{k+1}. A command for tick k that is not there by then is a deadline miss (the
-  held command is used). Latency = reception of the command for k - publication of z_k.
+  held command is used). Latency = reception of the command for k - publication of z_k. The
+  schedule is absolute: after a stall (the host took the CPU) the plant integrates the periods it
+  owes back to back, so simulated time stays on the wall clock; ``wake_late_ms`` reports how
+  late the plant itself woke at each boundary and ``overruns`` the wakes later than a period.
 
 Safe state (decision): after ``SAFE_AFTER_TICKS`` = 10 consecutive periods (100 ms simulated)
 without a valid command the plant applies its own load law, the nominal K omega^2 law (kw2) on its
@@ -38,7 +41,7 @@ from bench.bus import BusConfig
 from bench.codec import (
     MODE_CONTROLLER, MODE_DONE, MODE_INIT, MODE_PROTECTION, MODE_SAFE_LAW, MODE_STOPPED, database,
 )
-from bench.node import Node, sleep_until
+from bench.node import Node, wait_until
 from plant_emulator.kernels import F_CMD_TIMEOUT
 from plant_emulator.params import PlantParams, kw2_gain
 from plant_emulator.plant import Plant
@@ -88,6 +91,7 @@ class PlantNode(Node):
         self._t_pub = np.zeros(n_ring)
         self._ring = n_ring - 1
         self.latencies_s: list[float] = []
+        self.wake_late_s: list[float] = []  # realtime: how late the plant itself woke per period
         self.command_timeouts = 0
         self.deadline_misses = 0
         self.commands_applied = 0
@@ -261,7 +265,7 @@ class PlantNode(Node):
         i_ref = 0.0
         missed = 0
         t0 = time.perf_counter() + 0.005
-        sleep_until(t0)
+        wait_until(t0)
         while not plant.done and not self.stopping.is_set():
             k = plant.tick
             if self.tick_hook is not None:
@@ -269,8 +273,10 @@ class PlantNode(Node):
             self._t_pub[k & self._ring] = time.perf_counter()
             self._publish(z, k, self._mode(k))
             boundary = t0 + (k + 1) * period
-            sleep_until(boundary)
-            if time.perf_counter() - boundary > period:
+            wait_until(boundary)
+            late = time.perf_counter() - boundary
+            self.wake_late_s.append(late)
+            if late > period:
                 self.overruns += 1
             with self._lock:
                 pending = self._pending
@@ -301,7 +307,6 @@ class PlantNode(Node):
 
     # ---- report --------------------------------------------------------------------------------
     def result(self) -> dict:
-        lat = np.array(self.latencies_s) * 1e3
         extra = F_CMD_TIMEOUT if self.ever_safe else 0
         return {
             "metrics": self.plant.metrics(extra_faults=extra),
@@ -318,11 +323,18 @@ class PlantNode(Node):
             "first_safe_tick": self.first_safe_tick,
             "last_command_tick": self.last_command_tick,
             "overruns": self.overruns,
-            "latency_ms": ({"p50": float(np.percentile(lat, 50)),
-                            "p99": float(np.percentile(lat, 99)),
-                            "max": float(lat.max()), "n": int(lat.size)} if lat.size else None),
+            "latency_ms": _percentiles_ms(self.latencies_s),
+            "wake_late_ms": _percentiles_ms(self.wake_late_s),
             "controller_status": self.controller_status,
         }
+
+
+def _percentiles_ms(seconds: list[float]) -> dict | None:
+    ms = np.array(seconds) * 1e3
+    if not ms.size:
+        return None
+    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
+            "max": float(ms.max()), "n": int(ms.size)}
 
 
 def _clip(v: float, lim: tuple[float, float]) -> float:

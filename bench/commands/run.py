@@ -537,6 +537,8 @@ def run_bench(spec: BenchSpec, bus, faults: list[Fault] | None = None, log: str 
         "command_timeouts": plant_rep["command_timeouts"],
         "deadline_misses": plant_rep["deadline_misses"],
         "latency_ms": plant_rep["latency_ms"],
+        "wake_late_ms": plant_rep["wake_late_ms"],
+        "overruns": plant_rep["overruns"],
         "ticks": plant_rep["ticks"],
         "commands_applied": plant_rep["commands_applied"],
         "applied_ticks": plant_rep["applied_ticks"],
