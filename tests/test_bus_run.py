@@ -283,3 +283,37 @@ def test_thread_nodes_share_one_cpu_and_the_callers_cpus_come_back(bus):
     assert os.sched_getaffinity(0) == before
     result = run_bench(BenchSpec("step:10", "kw2", 0.2), bus)
     assert result["bus"]["cpu"] in before and os.sched_getaffinity(0) == before
+
+
+def test_a_recorder_that_fell_behind_records_every_frame_before_it_closes(bus, tmp_path):
+    """Frames still queued when the run ends are drained into the MCAP (bounded to 1 s)."""
+    import time
+
+    from bench import mcap_reader
+    from bench.codec import Encoder
+    from bench.commands.run import make_recorder_node
+
+    path = tmp_path / "slow.mcap"
+    rec = make_recorder_node(bus, str(path), {"test": "slow recorder"})
+    write = rec.recorder.write
+
+    def slow_write(msg):  # 2 ms a frame: 200 frames take 0.4 s, far behind the sender
+        time.sleep(0.002)
+        write(msg)
+
+    rec.recorder.write = slow_write
+    t = threading.Thread(target=rec.run, daemon=True)
+    t.start()
+    assert rec.started.wait(10)
+    sender, enc = bus.open(), Encoder()
+    try:
+        for k in range(200):
+            sender.send(enc.encode("PlantStatus", {"PlantMode": 1, "Faults": 0, "Tick": k,
+                                                   "TimingMode": 1}))
+    finally:
+        sender.shutdown()
+    rec.stop()  # at once: most frames are still queued
+    t.join(10)
+    ticks = [s["Tick"] for _, s in mcap_reader.read_decoded(path, "PlantStatus")]
+    assert ticks == list(range(200))
+    assert rec.report()["frames_received"] == 200
