@@ -11,7 +11,10 @@ and log J = -Q mean_t(s_t^2) (``aggregate="mean"``, the default; ``"sum"`` gives
 
 Energy reward (``reward="energy"``): r_t = Q_E P_elec(t) / P_star(10 m/s), log J = mean_t r_t (or the
 sum): the log-target is proportional to the electrical energy delivered, what an owner is paid for.
-Q_E = 2000 by default: one per cent of E_star at 8 m/s is then ~10 nats.
+Q_E = 2000 by default: one per cent of E_star at 8 m/s is then ~10 nats. With ``count_ke`` the
+energy reward counts the change of the rotor's kinetic energy too, E_elec + KE_end - KE_start
+(for rollouts that start from a spinning rotor, e.g. windows cut from a log: otherwise a policy
+that merely slows the rotor down would be paid for the stored energy it drains).
 
 The paper reward is computed from the rollout's recorded trace (u_w_m_s and p_aero_w every 10 ms,
 with C_p* and the rotor constants of :class:`PlantParams`), or, when the simulator reports it, from
@@ -24,13 +27,15 @@ random estimate (the pseudo-marginal setting); log J is never exponentiated.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from plant_emulator.noise import NoiseStream
-from plant_emulator.params import CP_STAR, PlantParams
+from plant_emulator.params import CP_STAR, P_J, PlantParams
 
 REWARDS = ("paper", "energy")
 Q_PAPER = 1.0e5
@@ -50,6 +55,7 @@ class RewardSettings:
     reward: str = "paper"
     q: float | None = None           # None: Q_PAPER or Q_ENERGY
     aggregate: str = "mean"          # "mean" | "sum" over ticks (and the mean over training winds)
+    count_ke: bool = False           # energy reward: E_elec + KE_end - KE_start instead of E_elec
 
     def __post_init__(self) -> None:
         if self.reward not in REWARDS:
@@ -87,13 +93,19 @@ class RolloutTarget:
         policy_factory: theta -> Policy (default: controller.policies.rbf_policy).
         noise: draw a fresh sensor-noise seed per rollout (True, the pseudo-marginal setting) or use
             seed 0 every time (False: a deterministic J).
+        initial: per wind, the rotor speed [rad/s] and load current [A] the rollout starts from
+            (default: the plant's omega0_rad_s and i_l0_a), e.g. the logged state at the start of
+            a window cut from a log.
 
     With several winds, log J-hat is the mean of the per-wind log J (the sum with aggregate="sum").
-    ``n_rollouts`` counts calls (one call = one rollout per wind).
+    ``n_rollouts`` counts calls (one call = one rollout per wind); ``last_metrics`` holds the
+    metrics of each wind's latest rollout; ``ke_start_J`` the rotor's kinetic energy at the start
+    of each wind's rollout [J].
     """
 
     def __init__(self, winds, duration_s: float, plant: PlantParams | None = None,
-                 settings: RewardSettings | None = None, policy_factory=None, noise: bool = True):
+                 settings: RewardSettings | None = None, policy_factory=None, noise: bool = True,
+                 initial: Sequence[tuple[float, float]] | None = None):
         from bench.simulator import Scenario
         from controller.policies import rbf_policy
 
@@ -103,9 +115,18 @@ class RolloutTarget:
         self.noise = noise
         self.duration_s = float(duration_s)
         self.winds = list(winds)
-        self.scenarios = [Scenario(w, duration_s, self.plant, seed=0) for w in self.winds]
+        if initial is None:
+            plants = [self.plant] * len(self.winds)
+        else:
+            if len(initial) != len(self.winds):
+                raise ValueError("initial needs one (omega0, i_l0) per wind")
+            plants = [dataclasses.replace(self.plant, omega0_rad_s=float(w0), i_l0_a=float(i0))
+                      for w0, i0 in initial]
+        self.scenarios = [Scenario(w, duration_s, p, seed=0) for w, p in zip(self.winds, plants)]
+        self.ke_start_J = [0.5 * sc.p[P_J] * sc.plant.omega0_rad_s ** 2 for sc in self.scenarios]
         self.p_norm = float(p_star_w(10.0, self.plant))
         self.n_rollouts = 0
+        self.last_metrics: list[dict] = []
         self._deficit_metric = False   # set on the first rollout if the simulator reports it
 
     def _scenario(self, base, seed: int):
@@ -118,18 +139,30 @@ class RolloutTarget:
 
     def evaluate(self, theta: np.ndarray, seeds: list[int]) -> float:
         """log J with the given sensor-noise seeds (one per wind)."""
+        out = self.evaluate_each(theta, seeds)
+        total = float(np.sum(out))
+        return total / len(out) if self.settings.aggregate == "mean" else total
+
+    def evaluate_each(self, theta: np.ndarray, seeds: list[int]) -> list[float]:
+        """log J of each wind with the given sensor-noise seeds (one per wind)."""
         policy = self.policy_factory(np.asarray(theta, dtype=float))
         out = []
+        self.last_metrics = []
         q = self.settings.q_value
-        for base, seed in zip(self.scenarios, seeds):
+        for base, seed, ke0 in zip(self.scenarios, seeds, self.ke_start_J):
             sc = self._scenario(base, int(seed))
             n = sc.n_ticks
             if self.settings.reward == "energy":
                 m = sc.run(policy).metrics
-                mean_r = q * m["energy_elec_J"] / (self.duration_s * self.p_norm)
+                self.last_metrics.append(m)
+                energy = m["energy_elec_J"]
+                if self.settings.count_ke:
+                    energy += m["ke_end_J"] - ke0
+                mean_r = q * energy / (self.duration_s * self.p_norm)
                 out.append(mean_r if self.settings.aggregate == "mean" else mean_r * n)
                 continue
             res = sc.run(policy, record=not self._deficit_metric)
+            self.last_metrics.append(res.metrics)
             if DEFICIT_METRIC in res.metrics:
                 self._deficit_metric = True
                 m = res.metrics
@@ -141,8 +174,7 @@ class RolloutTarget:
                                         res.column("p_elec_w"), self.settings, self.p_norm,
                                         self.plant))
         self.n_rollouts += 1
-        total = float(np.sum(out))
-        return total / len(out) if self.settings.aggregate == "mean" else total
+        return out
 
     def __call__(self, theta: np.ndarray, rng: np.random.Generator) -> float:
         if self.noise:

@@ -15,11 +15,12 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
 from learner.diagnostics import chain_diagnostics, trace_plot
-from learner.mh import POINT_ESTIMATE_LAST
+from learner.mh import POINT_ESTIMATE_LAST, Chain
 from learner.parallel import run_chains
 from learner.reward import RewardSettings, RolloutTarget
 
@@ -33,6 +34,10 @@ STAGE_WINDS = {
 TRAINING_SEED_MIN = 1000  # random winds with seeds below this are reserved for evaluation
 SELECT_SEEDS = (101, 102, 103)
 POLICY_NAMES = {"paper": "rbf-paper", "rich": "rbf-rich"}
+NORMALISATION = {  # how each reward's log J is scaled (written into every theta file)
+    "paper": "s_t = (P_star - P_aero) / P_star(10 m/s), log J = -Q mean_t s_t^2",
+    "energy": "log J = Q_E mean_t P_elec / P_star(10 m/s)",
+}
 
 
 def theta_s0(policy: str = "paper") -> np.ndarray:
@@ -50,18 +55,16 @@ def expand_to_rich(theta: np.ndarray) -> np.ndarray:
 
 
 def check_training_winds(winds: list[str]) -> None:
+    """SpecError if any random wind (Dryden, Kaimal; a missing seed is seed 0) has a seed
+    reserved for evaluation (< TRAINING_SEED_MIN); bad specs raise parse_wind's SpecError."""
     from plant_emulator.errors import SpecError
+    from plant_emulator.wind import parse_wind
 
     for w in winds:
-        if w.startswith(("dryden", "kaimal")):
-            seed = 0
-            for part in w.split(":", 1)[1].split(","):
-                k, _, v = part.partition("=")
-                if k.strip() == "seed":
-                    seed = int(v)
-            if seed < TRAINING_SEED_MIN:
-                raise SpecError(f"training wind '{w}': random winds with seed < "
-                                f"{TRAINING_SEED_MIN} are reserved for evaluation")
+        seed = getattr(parse_wind(w), "seed", None)
+        if seed is not None and seed < TRAINING_SEED_MIN:
+            raise SpecError(f"training wind '{w}': random winds with seed < "
+                            f"{TRAINING_SEED_MIN} are reserved for evaluation")
 
 
 @dataclass
@@ -104,6 +107,34 @@ def _make_target_factory(winds, duration, cfg: StageConfig):
     return make
 
 
+def score_theta(target: RolloutTarget, theta: np.ndarray,
+                seeds: tuple[int, ...] = SELECT_SEEDS) -> float:
+    """Mean log J of theta over fixed sensor-noise seeds (seed s for every training wind)."""
+    n = len(target.scenarios)
+    return float(np.mean([target.evaluate(theta, [s] * n) for s in seeds]))
+
+
+def select_chain(target: RolloutTarget, chains: list[Chain]) -> tuple[int, np.ndarray, list[float]]:
+    """The chain whose last-50 mean scores best (score_theta, SELECT_SEEDS): (index, its point
+    estimate, every chain's score)."""
+    estimates = [c.point_estimate(POINT_ESTIMATE_LAST) for c in chains]
+    scores = [score_theta(target, th) for th in estimates]
+    best = int(np.argmax(scores))
+    return best, estimates[best], scores
+
+
+def save_chains(path: Path | BinaryIO, chains: list[Chain], theta0: np.ndarray) -> None:
+    """Every chain (samples, kept log J, proposal log J, accepted, step) and theta0 as .npz
+    (to a path or a binary file)."""
+    np.savez_compressed(path,
+                        samples=np.stack([c.samples for c in chains]),
+                        log_j=np.stack([c.log_j for c in chains]),
+                        log_j_prop=np.stack([c.log_j_prop for c in chains]),
+                        accepted=np.stack([c.accepted for c in chains]),
+                        step=np.stack([c.step for c in chains]),
+                        theta0=theta0)
+
+
 def train_stage(cfg: StageConfig, theta0: np.ndarray, out_dir: Path) -> dict:
     """Run one stage; write theta_S<k>.json, chains_S<k>.npz, diagnostics_S<k>.json/.png."""
     out_dir = Path(out_dir)
@@ -121,12 +152,8 @@ def train_stage(cfg: StageConfig, theta0: np.ndarray, out_dir: Path) -> dict:
     wall = time.perf_counter() - t0
     # selection: each chain's last-50 mean on the training winds with fixed noise seeds
     target = make()
-    estimates = [c.point_estimate(POINT_ESTIMATE_LAST) for c in chains]
-    scores = [float(np.mean([target.evaluate(th, [s] * len(winds)) for s in SELECT_SEEDS]))
-              for th in estimates]
-    best = int(np.argmax(scores))
-    theta = estimates[best]
-    score0 = float(np.mean([target.evaluate(theta0, [s] * len(winds)) for s in SELECT_SEEDS]))
+    best, theta, scores = select_chain(target, chains)
+    score0 = score_theta(target, theta0)
     diag = chain_diagnostics(chains)
     total_iters = cfg.iterations * cfg.chains
     diag.update({
@@ -149,9 +176,7 @@ def train_stage(cfg: StageConfig, theta0: np.ndarray, out_dir: Path) -> dict:
         "selected_chain": best,
         "reward": cfg.reward,
         "q": diag["q"],
-        "normalisation": "s_t = (P_star - P_aero) / P_star(10 m/s), log J = -Q mean_t s_t^2"
-                         if cfg.reward == "paper" else
-                         "log J = Q_E mean_t P_elec / P_star(10 m/s)",
+        "normalisation": NORMALISATION[cfg.reward],
         "adaptive": cfg.adaptive,
         "rehearse": cfg.rehearse,
         "step": cfg.step,
@@ -170,13 +195,7 @@ def train_stage(cfg: StageConfig, theta0: np.ndarray, out_dir: Path) -> dict:
     }
     tag = f"S{cfg.stage}"
     (out_dir / f"theta_{tag}.json").write_text(json.dumps(doc, indent=1) + "\n")
-    np.savez_compressed(out_dir / f"chains_{tag}.npz",
-                        samples=np.stack([c.samples for c in chains]),
-                        log_j=np.stack([c.log_j for c in chains]),
-                        log_j_prop=np.stack([c.log_j_prop for c in chains]),
-                        accepted=np.stack([c.accepted for c in chains]),
-                        step=np.stack([c.step for c in chains]),
-                        theta0=theta0)
+    save_chains(out_dir / f"chains_{tag}.npz", chains, theta0)
     (out_dir / f"diagnostics_{tag}.json").write_text(json.dumps(diag, indent=1) + "\n")
     trace_plot(chains, out_dir / f"trace_{tag}.png",
                f"{tag} {POLICY_NAMES[cfg.policy]} reward={cfg.reward} K={cfg.chains} "

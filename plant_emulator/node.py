@@ -90,9 +90,10 @@ class PlantNode(Node):
         n_ring = 4096
         self._t_pub = np.zeros(n_ring)
         self._ring = n_ring - 1
-        self.latencies_s: list[float] = []
-        self.wake_late_s: list[float] = []  # realtime: how late the plant itself woke per period
+        self.latencies = DurationHistogram()  # publication of z_k -> reception of its command
+        self.wake_late = DurationHistogram()  # realtime: how late the plant itself woke per period
         self.command_timeouts = 0
+        self.timeout_spans: list[list[int]] = []  # lockstep: [first tick, n] of consecutive timeouts
         self.deadline_misses = 0
         self.commands_applied = 0
         self.applied_ticks = 0     # ticks stepped with a command answering that very tick
@@ -141,7 +142,7 @@ class PlantNode(Node):
                 newest = self._pending[0] if self._pending else self._last_echo
                 if newest < echo <= self.plant.tick:
                     self._pending = (echo, signals["I_L_ref"])
-                    self.latencies_s.append(now - self._t_pub[echo & self._ring])
+                    self.latencies.add(now - self._t_pub[echo & self._ring])
                 elif echo != newest:
                     self.reject("stale_tick")
 
@@ -232,7 +233,7 @@ class PlantNode(Node):
         self._waiting = -1
         if i_ref is not None:
             self._i_ref = i_ref
-            self.latencies_s.append(time.perf_counter() - self._t_pub_k)
+            self.latencies.add(time.perf_counter() - self._t_pub_k)
             self.commands_applied += 1
             self.applied_ticks += 1
             self.last_command_tick = k
@@ -241,6 +242,11 @@ class PlantNode(Node):
             self._probe = False
         else:
             self.command_timeouts += 1
+            spans = self.timeout_spans
+            if spans and spans[-1][0] + spans[-1][1] == k:
+                spans[-1][1] += 1
+            else:
+                spans.append([k, 1])
             self._missed += 1
             if self._missed >= SAFE_AFTER_TICKS:
                 self._enter_safe(k)
@@ -275,7 +281,7 @@ class PlantNode(Node):
             boundary = t0 + (k + 1) * period
             wait_until(boundary)
             late = time.perf_counter() - boundary
-            self.wake_late_s.append(late)
+            self.wake_late.add(late)
             if late > period:
                 self.overruns += 1
             with self._lock:
@@ -314,6 +320,7 @@ class PlantNode(Node):
             "run_wall_s": self.run_wall_s,
             "n_ticks": self.plant.n_ticks,
             "command_timeouts": self.command_timeouts,
+            "timeout_spans": self.timeout_spans,
             "deadline_misses": self.deadline_misses if self.mode == "realtime" else 0,
             "commands_applied": self.commands_applied,
             "applied_ticks": self.applied_ticks,
@@ -323,18 +330,47 @@ class PlantNode(Node):
             "first_safe_tick": self.first_safe_tick,
             "last_command_tick": self.last_command_tick,
             "overruns": self.overruns,
-            "latency_ms": _percentiles_ms(self.latencies_s),
-            "wake_late_ms": _percentiles_ms(self.wake_late_s),
+            "latency_ms": self.latencies.summary_ms(),
+            "wake_late_ms": self.wake_late.summary_ms(),
             "controller_status": self.controller_status,
         }
 
 
-def _percentiles_ms(seconds: list[float]) -> dict | None:
-    ms = np.array(seconds) * 1e3
-    if not ms.size:
-        return None
-    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
-            "max": float(ms.max()), "n": int(ms.size)}
+class DurationHistogram:
+    """Durations [s] in fixed 10 us bins up to 0.2 s (longer ones counted apart, max kept
+    exactly): percentiles in constant memory however long the run (a list of one float a tick
+    grew the plant by 12 MB per simulated hour, found by `bench soak`)."""
+
+    BIN_S = 1e-5
+    N_BINS = 20_000
+
+    def __init__(self):
+        self.counts = np.zeros(self.N_BINS, dtype=np.int64)
+        self.n = 0
+        self.max_s = 0.0
+
+    def add(self, seconds: float) -> None:
+        i = int(seconds / self.BIN_S)
+        if 0 <= i < self.N_BINS:
+            self.counts[i] += 1
+        elif i < 0:
+            self.counts[0] += 1
+        self.n += 1
+        if seconds > self.max_s:
+            self.max_s = seconds
+
+    def percentile_s(self, q: float) -> float:
+        """The q-th percentile (0..100) as the upper edge of its bin (10 us resolution); the
+        maximum when it lies beyond the last bin."""
+        rank = max(1, int(np.ceil(q / 100.0 * self.n)))
+        i = int(np.searchsorted(np.cumsum(self.counts), rank))
+        return min((i + 1) * self.BIN_S, self.max_s) if i < self.N_BINS else self.max_s
+
+    def summary_ms(self) -> dict | None:
+        if not self.n:
+            return None
+        return {"p50": self.percentile_s(50) * 1e3, "p99": self.percentile_s(99) * 1e3,
+                "max": self.max_s * 1e3, "n": self.n}
 
 
 def _clip(v: float, lim: tuple[float, float]) -> float:

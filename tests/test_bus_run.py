@@ -317,3 +317,21 @@ def test_a_recorder_that_fell_behind_records_every_frame_before_it_closes(bus, t
     ticks = [s["Tick"] for _, s in mcap_reader.read_decoded(path, "PlantStatus")]
     assert ticks == list(range(200))
     assert rec.report()["frames_received"] == 200
+
+
+def test_latency_histogram_percentiles_within_one_bin_of_the_exact_ones():
+    import numpy as np
+
+    from plant_emulator.node import DurationHistogram
+
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.lognormal(np.log(3e-4), 0.8, 20000), [0.35, 0.5]])  # two beyond 0.2 s
+    h = DurationHistogram()
+    for v in x:
+        h.add(float(v))
+    s = h.summary_ms()
+    assert s["n"] == x.size and s["max"] == x.max() * 1e3
+    for q in (50, 99):
+        exact = np.percentile(x, q, method="inverted_cdf") * 1e3
+        assert 0.0 <= s[f"p{q}"] - exact <= 0.01, q  # upper bin edge: at most 10 us above
+    assert h.percentile_s(100) == x.max()

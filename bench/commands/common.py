@@ -10,14 +10,22 @@ import sys
 from plant_emulator.params import PlantParams
 
 
-def positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number of seconds") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"duration must be > 0 s, got {text}")
-    return value
+def positive_number(unit: str):
+    """An argparse type: a finite number > 0 of ``unit`` (e.g. "s", "simulated hours")."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not a number ({unit})") from None
+        if not math.isfinite(value) or value <= 0:
+            raise argparse.ArgumentTypeError(f"must be > 0 {unit}, got {text}")
+        return value
+
+    return parse
+
+
+positive_seconds = positive_number("s")
 
 
 def add_scenario_args(parser: argparse.ArgumentParser, duration_default: float | None) -> None:

@@ -20,7 +20,8 @@ import sys
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 
 from bench.commands.common import add_scenario_args, print_metrics
 
@@ -181,6 +182,9 @@ class Injector:
                 self.cmd_id = database().get_message_by_name("CtrlCommand").frame_id
                 self.meas_id = database().get_message_by_name("PlantMeasA").frame_id
 
+            def kernel_filters(self):
+                return None  # on_raw copies commands and measurements: hear every frame
+
             def on_raw(self, msg):
                 if msg.arbitration_id == self.cmd_id and not msg.is_extended_id:
                     self.last_cmd = msg
@@ -237,6 +241,21 @@ class Injector:
         return _Injector()
 
 
+def make_tick_watcher(bus, tick_hook: Callable[[int], None]):
+    """A node that calls ``tick_hook(k)`` for every PlantStatus it hears: the tick hook of a plant
+    that runs in another process (called from this node's Notifier thread)."""
+    from bench.node import Node
+
+    class _TickWatcher(Node):
+        role = "tick_watcher"
+        consumes = frozenset({"PlantStatus"})
+
+        def on_frame(self, name, s, msg):
+            tick_hook(s["Tick"])
+
+    return _TickWatcher(bus)
+
+
 # ---- supervisors -------------------------------------------------------------------------------
 
 class _OneCpu:
@@ -266,8 +285,10 @@ class _OneCpu:
 class _ThreadSupervisor:
     """All nodes as threads of this process (python-can's `virtual` bus), on one CPU (_OneCpu)."""
 
-    def __init__(self, spec: BenchSpec, bus, log: str | None, metadata: dict):
+    def __init__(self, spec: BenchSpec, bus, log: str | None, metadata: dict,
+                 tick_hook: Callable[[int], None] | None = None):
         self.spec, self.bus = spec, bus
+        self.tick_hook = tick_hook
         self.scenario = spec.scenario()
         self.policy = self.scenario.bind(spec.controller)
         self.log, self.metadata = log, metadata
@@ -315,7 +336,7 @@ class _ThreadSupervisor:
             self._start(make_recorder_node(self.bus, self.log, self.metadata))
         if faults:
             self._start(Injector.make(self.bus, faults, self))
-        plant = make_plant_node(self.spec, self.bus, self.scenario)
+        plant = make_plant_node(self.spec, self.bus, self.scenario, self.tick_hook)
         interrupted = False
         self._start(plant)
         plant_thread = self.threads[-1][1]
@@ -387,11 +408,13 @@ def _child_main(role: str) -> int:
 class _ProcessSupervisor:
     """Plant, controller and recorder as separate OS processes (SocketCAN or a real adapter)."""
 
-    def __init__(self, spec: BenchSpec, bus, log: str | None, metadata: dict):
+    def __init__(self, spec: BenchSpec, bus, log: str | None, metadata: dict,
+                 tick_hook: Callable[[int], None] | None = None):
         import dataclasses
         import json
 
         self.spec, self.bus, self.log, self.metadata = spec, bus, log, metadata
+        self.tick_hook = tick_hook
         self.conf = json.dumps({"spec": dataclasses.asdict(spec),
                                 "bus": {"interface": bus.interface, "channel": bus.channel,
                                         "source": bus.source, "kwargs": bus.kwargs},
@@ -449,8 +472,13 @@ class _ProcessSupervisor:
 
     def run(self, faults: list[Fault]) -> tuple[dict, list[dict], bool]:
         interrupted = False
-        injector = None
+        injector = watcher = None
         try:
+            if self.tick_hook is not None:
+                watcher = make_tick_watcher(self.bus, self.tick_hook)
+                watch_thread = threading.Thread(target=watcher.run, daemon=True)
+                watch_thread.start()
+                watcher.started.wait(10.0)
             self._spawn("controller")
             if self.log:
                 self._spawn("recorder")
@@ -490,14 +518,21 @@ class _ProcessSupervisor:
             injector.stop()
             inj_thread.join(5.0)
             others.append(injector.report())
+        if watcher is not None:
+            watcher.stop()
+            watch_thread.join(5.0)
         return plant_report or {}, others, interrupted
 
 
 # ---- the run -----------------------------------------------------------------------------------
 
 def run_bench(spec: BenchSpec, bus, faults: list[Fault] | None = None, log: str | None = None,
-              nodes: str = "auto") -> dict:
-    """One bus run; returns the --json object (metrics of `bench simulate` + bus figures)."""
+              nodes: str = "auto", tick_hook: Callable[[int], None] | None = None) -> dict:
+    """One bus run; returns the --json object (metrics of `bench simulate` + bus figures).
+
+    ``tick_hook(k)`` is called at the start of every plant tick k (10 ms simulated): inside the
+    plant node with threads, from a PlantStatus listener in this process with processes.
+    """
     threads = bus.threads if nodes == "auto" else nodes == "threads"
     if not threads and bus.interface == "virtual":
         from plant_emulator.errors import SpecError
@@ -512,7 +547,7 @@ def run_bench(spec: BenchSpec, bus, faults: list[Fault] | None = None, log: str 
                 "mode": spec.mode, "bus": bus.describe()}
     sup_cls = _ThreadSupervisor if threads else _ProcessSupervisor
     t0 = time.perf_counter()
-    sup = sup_cls(spec, bus, log, metadata)
+    sup = sup_cls(spec, bus, log, metadata, tick_hook)
     plant_rep, others, interrupted = sup.run(list(faults or ()))
     wall_total = time.perf_counter() - t0
     if "metrics" not in plant_rep:

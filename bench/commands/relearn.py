@@ -1,0 +1,123 @@
+"""`bench relearn`: re-train a theta on the winds of logged runs (field adaptation).
+
+    bench relearn --log FILE.mcap [--log ...] --theta IN.json|rlmcmc --out OUT.json
+                  [--window S] [--iterations N] [--chains K] [--seed N] [--reward energy|paper]
+                  [--q Q] [--step S] [--adaptive] [--noise on|off] [--plant K=V,...]
+                  [--smoothing spectral|wiener|none] [--max-windows N] [--report DIR]
+                  [--allow-evaluation-winds] [--processes N] [--no-progress] [--json]
+
+Cuts the logs (`bench run --log`, rotated parts included) into windows of S seconds of simulated
+time, skips windows with missing ticks, safe-law or protection, runs K RL-MCMC chains from the
+input theta on the logged winds (sensor noise removed) and writes OUT.json (version + 1) only if
+it scores at least as well as the input on those windows; otherwise OUT holds the input's
+values, with a note. Report (JSON, PNGs, chains) in DIR, default OUT's name + ".report".
+Decisions: learner/relearn.py and learner/logwindows.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from bench.commands.common import positive_seconds
+
+REASONS = {"missing_ticks": "missing ticks", "safe_law_ticks": "safe law",
+           "protection_ticks": "protection", "fault_latched": "a fault latched"}
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("relearn", help="re-train a theta on logged MCAP windows",
+                              description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--log", action="append", required=True, metavar="FILE.mcap",
+                   help="a recorder log (repeatable); its rotated parts are found by themselves")
+    p.add_argument("--theta", required=True, metavar="IN.json|rlmcmc",
+                   help="the running theta: a theta file, or rlmcmc (the shipped one)")
+    p.add_argument("--out", required=True, metavar="OUT.json", help="the new theta file")
+    p.add_argument("--window", type=positive_seconds, default=150.0, metavar="S",
+                   help="window length, simulated seconds (default 150)")
+    p.add_argument("--iterations", type=int, default=300, help="MH iterations per chain (300)")
+    p.add_argument("--chains", type=int, default=2, help="parallel chains (default 2)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--reward", choices=["energy", "paper"], default="energy",
+                   help="energy (default, the shipped thetas' reward) or paper")
+    p.add_argument("--q", type=float, default=None,
+                   help="reward weight (default 2000 energy, 1e5 paper)")
+    p.add_argument("--step", type=float, default=0.5,
+                   help="proposal sd per parameter (default 0.5, as stage 3)")
+    p.add_argument("--adaptive", action="store_true",
+                   help="Robbins-Monro proposal scaling to 0.234 acceptance (not the paper's)")
+    p.add_argument("--noise", choices=["on", "off"], default="on",
+                   help="sensor noise in the training rollouts (default on)")
+    p.add_argument("--plant", default="", metavar="K=V,...",
+                   help="the learner's plant model (default nominal; never read from the logs)")
+    p.add_argument("--smoothing", choices=["spectral", "wiener", "none"], default="spectral",
+                   help="how the anemometer noise is removed from the logged wind")
+    p.add_argument("--max-windows", type=int, default=None, metavar="N",
+                   help="use at most N windows, evenly spread (default all)")
+    p.add_argument("--report", default=None, metavar="DIR",
+                   help="report directory (default OUT without .json + .report)")
+    p.add_argument("--allow-evaluation-winds", action="store_true",
+                   help="accept logs of random winds with seeds < 1000 (reserved for evaluation)")
+    p.add_argument("--processes", type=int, default=None)
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.set_defaults(func=run)
+
+
+def _command(args: argparse.Namespace) -> str:
+    """The full command line of this run, defaults included (provenance)."""
+    import shlex
+
+    parts = ["bench", "relearn"]
+    for log in args.log:
+        parts += ["--log", log]
+    parts += ["--theta", args.theta, "--out", args.out, "--window", f"{args.window:g}",
+              "--iterations", str(args.iterations), "--chains", str(args.chains),
+              "--seed", str(args.seed), "--reward", args.reward, "--step", f"{args.step:g}",
+              "--noise", args.noise, "--smoothing", args.smoothing]
+    for name in ("q", "plant", "max_windows", "report", "processes"):
+        value = getattr(args, name)
+        if value not in (None, ""):
+            parts += [f"--{name.replace('_', '-')}", str(value)]
+    for flag in ("adaptive", "allow_evaluation_winds"):
+        if getattr(args, flag):
+            parts.append(f"--{flag.replace('_', '-')}")
+    return shlex.join(parts)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import sys
+    from collections import Counter
+
+    from learner.relearn import RelearnConfig, relearn
+
+    cfg = RelearnConfig(
+        logs=args.log, theta=args.theta, out=args.out, window_s=args.window,
+        iterations=args.iterations, chains=args.chains, seed=args.seed, reward=args.reward,
+        q=args.q, step=args.step, adaptive=args.adaptive, noise=args.noise == "on",
+        plant=args.plant, smoothing=args.smoothing, max_windows=args.max_windows,
+        report=args.report, allow_evaluation_winds=args.allow_evaluation_winds,
+        processes=args.processes, progress=not args.no_progress, command=_command(args))
+    report = relearn(cfg)
+    for text in report["warnings"]:
+        sys.stderr.write(f"bench relearn: warning: {text}\n")
+    if args.json:
+        sys.stdout.write(json.dumps(report) + "\n")
+        return 0
+    g = report["guard"]
+    gain = g["energy_gain_candidate"]
+    why = Counter(reason for r in report["runs"] for s in r["windows_skipped"]
+                  for reason in s["reasons"])
+    print(f"relearn: {len(report['runs'])} run(s), {report['windows_used']} window(s) of "
+          f"{cfg.window_s:g} s used, {report['windows_skipped']} skipped"
+          + (" (windows with " + ", ".join(f"{REASONS[k]}: {v}" for k, v in sorted(why.items()))
+             + ")" if why else ""))
+    print(f"relearn: log J on the windows {g['log_J_input']:.6g} -> {g['log_J_candidate']:.6g}"
+          + (f" (energy {gain:+.3%})" if gain is not None else "")
+          + ", acceptance " + " ".join(f"{a:.2f}" for a in report["diagnostics"]["acceptance"]))
+    verdict = "candidate written" if g["passed"] else "guard: kept the input theta's values"
+    print(f"relearn: {verdict}; {report['output']['theta']} version "
+          f"{report['output']['version']} (from {report['input']['version']}); report "
+          f"{cfg.report_dir}")
+    return 0

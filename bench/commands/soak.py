@@ -1,0 +1,76 @@
+"""`bench soak`: hours of simulated wind on the bus (lockstep), looking for leaks (RSS and open
+fds of every node) and for lost or double-applied commands, optionally under injected faults.
+
+Writes resources.csv, resources.png, summary.json (the --json object) and summary.md into --out;
+prints the figures (or with --json one JSON object on stdout); a progress bar over simulated time
+goes to stderr. The design decisions (defaults, baseline, accounting, fault profiles, what bounds
+--hours) are in bench/soak.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from bench.commands.common import positive_number
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    from bench.soak import PROFILES
+
+    parser = subparsers.add_parser("soak", help="long lockstep bus run: leaks, lost commands",
+                                   description=__doc__)
+    parser.add_argument("--hours", type=positive_number("simulated hours"), required=True, metavar="H",
+                        help="simulated hours (e.g. 0.25 = 15 min, about 20 s of wall time here)")
+    parser.add_argument("--wind", default="dryden:seed=1", metavar="SPEC",
+                        help="wind spec for the whole run (default dryden:seed=1)")
+    parser.add_argument("--controller", default="rlmcmc", metavar="SPEC",
+                        help="kw2 | mppt1 | mppt2 | oracle | rlmcmc | rbf:PATH.json "
+                             "(default rlmcmc)")
+    parser.add_argument("--faults", choices=PROFILES, default="none",
+                        help="fault profile: none (default) or standard (every 5 simulated min: "
+                             "bad frames, a flood, a bad theta block, a controller kill + restart)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    parser.add_argument("--plant", default="", metavar="K=V,...",
+                        help="variation knobs: cp_amp, tsr_scale, friction, inertia")
+    parser.add_argument("--noise", choices=("on", "off"), default="on", help="sensor noise")
+    parser.add_argument("--seed", type=int, default=1, help="sensor-noise seed (default 1)")
+    parser.add_argument("--interface", metavar="NAME", help="python-can interface (as bench run)")
+    parser.add_argument("--channel", metavar="CH", help="python-can channel (e.g. vcan0)")
+    parser.add_argument("--nodes", choices=("auto", "threads", "processes"), default="auto",
+                        help="auto: threads on 'virtual', separate processes otherwise")
+    parser.add_argument("--lockstep-timeout", type=float, default=0.25, metavar="S",
+                        help="wall seconds the plant waits for a tick's command (default 0.25)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from bench.bus import resolve_bus
+    from bench.commands.common import print_metrics
+    from bench.soak import soak, validate, writable_dir
+    from bench.soak_report import TABLE_KEYS, write_outputs
+    from plant_emulator.errors import SpecError
+
+    if not (args.lockstep_timeout > 0):
+        raise SpecError("--lockstep-timeout must be > 0 s")
+    bus = resolve_bus(args.interface, args.channel)
+    threads = bus.threads if args.nodes == "auto" else args.nodes == "threads"
+    if not threads and bus.threads:
+        raise SpecError("--nodes processes needs a bus between processes (e.g. --interface "
+                        "socketcan); 'virtual' only connects threads of one process")
+    validate(args.hours, args.wind, args.controller, args.plant, threads)
+    out = writable_dir(args.out)
+    if bus.notice:
+        sys.stderr.write(bus.notice + "\n")
+    summary = soak(args.hours, bus, wind=args.wind, controller=args.controller,
+                   faults=args.faults, seed=args.seed, noise=args.noise, plant=args.plant,
+                   lockstep_timeout_s=args.lockstep_timeout, nodes=args.nodes)
+    samples = summary.pop("samples")
+    paths = write_outputs(summary, samples, out)
+    if args.json:
+        print_metrics(summary, True)
+    else:
+        print_metrics(summary, False, TABLE_KEYS)
+        print("wrote " + ", ".join(str(p) for p in paths))
+    return 130 if summary["interrupted"] else 0

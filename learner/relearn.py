@@ -1,0 +1,376 @@
+"""Batch relearning from logged MCAP windows (field adaptation), the logic of `bench relearn`.
+
+The bench (or a field turbine) logged its CAN traffic; the learner re-trains the running theta on
+the winds of those logs and writes a new theta file (version + 1) that the controller loads and
+the bus can push as a parameter block:
+
+    logs -> runs -> windows (learner.logwindows: simulated-time windows, the denoised logged wind,
+    the logged start state) -> K pseudo-marginal MH chains from the input theta on all windows
+    together (learner.parallel.run_chains on learner.reward.RolloutTarget, one rollout per window
+    per iteration, log J-hat the mean over windows) -> the best chain's last-50 mean, selected as
+    in training (learner.train.select_chain, SELECT_SEEDS) -> the guard -> OUT.json + a report.
+
+Decisions:
+
+- Reward: ``energy`` by default (the shipped thetas' reward, docs/learning.md), counting the
+  rotor's kinetic-energy change, E_elec + KE_end - KE_start: windows start spinning, and a policy
+  that merely slowed the rotor would otherwise be paid for the energy it drains. ``paper`` too.
+- Plant model: the learner's own (nominal, or ``plant`` knobs), never the knobs in a bench log's
+  metadata: a field learner does not know its turbine's true parameters. Differing knobs are
+  reported as a warning.
+- Evaluation winds: a bench log recorded on a random wind with a seed below 1000 is refused
+  (those seeds are reserved for judging controllers) unless ``allow_evaluation_winds``.
+- Guard: the candidate and the input theta are scored on the same windows with fixed noise seeds
+  GUARD_SEEDS, which differ from the selection seeds (the selection's optimism does not leak into
+  the guard); the candidate is written only if its mean log J is at least the input's. Otherwise
+  OUT holds the input's values, ``guard.kept_input`` is true and ``note`` says why. A field
+  update never makes the logged windows worse. OUT's version is the input's + 1 either way (one
+  contract for the tools that push blocks); it must fit the bus's 16-bit ParamVersion, and a
+  warning says when the logged controller already ran a version >= it (it would refuse the block).
+- Outputs: OUT (theta file: policy, theta, version, and the provenance: parent, logs, windows,
+  command, seed, reward, scores, guard) and a report directory (default: OUT without its suffix
+  plus ``.report``) with report.json (runs, windows used and skipped with reasons, per-window log
+  J and energy before/after, chain scores, ArviZ diagnostics), windows.png (wind per run with the
+  skipped windows shaded; log J per window before/after), trace.png (chains) and chains.npz.
+  Every file goes to a temporary name and is renamed into place, OUT last; where OUT and the
+  report go is checked before any training, so bad input costs no rollouts and leaves nothing.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from learner.logwindows import (
+    DT_TICK_S, LoggedRun, RunWindows, Window, cut_windows, group_logs, read_run,
+)
+from learner.train import (
+    NORMALISATION, SELECT_SEEDS, check_training_winds, save_chains, select_chain,
+)
+from plant_emulator.errors import SpecError
+
+if TYPE_CHECKING:
+    from learner.mh import Chain
+    from learner.reward import RolloutTarget
+
+GUARD_SEEDS = (201, 202, 203)
+RELEARN_TAG = 10          # chain c of a run with seed s uses default_rng([s, RELEARN_TAG, c])
+MIN_WINDOW_S = 10.0
+MAX_VERSION = 0xFFFF      # ParamVersion / BlockVersion are 16-bit on the bus
+
+
+@dataclass
+class RelearnConfig:
+    """Inputs of one relearning (the options of `bench relearn`; units in the names)."""
+
+    logs: list[str]
+    theta: str                         # theta file, or "rlmcmc" (the shipped theta)
+    out: str
+    window_s: float = 150.0
+    iterations: int = 300
+    chains: int = 2
+    seed: int = 1
+    reward: str = "energy"
+    q: float | None = None
+    step: float = 0.5
+    adaptive: bool = False
+    noise: bool = True
+    plant: str = ""
+    smoothing: str = "spectral"
+    max_windows: int | None = None
+    report: str | None = None
+    allow_evaluation_winds: bool = False
+    processes: int | None = None
+    progress: bool = True
+    command: str = ""
+
+    @property
+    def report_dir(self) -> Path:
+        out = Path(self.out)
+        return Path(self.report) if self.report else out.with_name(out.stem + ".report")
+
+
+def _check(cfg: RelearnConfig) -> None:
+    if cfg.iterations < 50:
+        raise SpecError("--iterations must be >= 50 (the point estimate is the last-50 mean)")
+    if cfg.chains < 1:
+        raise SpecError("--chains must be >= 1")
+    if not cfg.step > 0:
+        raise SpecError("--step must be > 0")
+    if cfg.q is not None and not cfg.q > 0:
+        raise SpecError("--q must be > 0")
+    if not (np.isfinite(cfg.window_s) and cfg.window_s >= MIN_WINDOW_S):
+        raise SpecError(f"--window must be >= {MIN_WINDOW_S:g} s of simulated time")
+    if abs(cfg.window_s / DT_TICK_S - round(cfg.window_s / DT_TICK_S)) > 1e-6:
+        raise SpecError("--window must be a whole number of 10 ms control ticks")
+    if cfg.max_windows is not None and cfg.max_windows < 1:
+        raise SpecError("--max-windows must be >= 1")
+    for path, what in ((Path(cfg.out), "--out"), (cfg.report_dir / "report.json", "--report")):
+        _check_writable(path, what)
+
+
+def _check_writable(path: Path, what: str) -> None:
+    """SpecError unless ``path`` can be created: not a directory, nearest existing ancestor a
+    writable directory."""
+    if path.is_dir():
+        raise SpecError(f"{what} {path}: is a directory")
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise SpecError(f"{what} {path}: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise SpecError(f"{what} {path}: {parent} is not writable")
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Write to a temporary name next to ``path``, then rename: never a half-written file."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise SpecError(f"cannot write {path} ({exc.strerror})") from None
+
+
+def load_input_theta(spec: str) -> tuple[np.ndarray, dict, str]:
+    """(theta, its file's document, where it came from) for a theta file or ``rlmcmc``."""
+    from controller.policies import load_theta, shipped_theta_path
+
+    path = shipped_theta_path() if spec == "rlmcmc" else Path(spec)
+    theta, doc = load_theta(path)
+    return theta, doc, f"rlmcmc ({path})" if spec == "rlmcmc" else str(path)
+
+
+def _windows_of(cfg: RelearnConfig
+                ) -> tuple[list[LoggedRun], list[RunWindows], list[Window], list[str]]:
+    """Read every run, check its wind, cut its windows: (runs, their cuts, the windows used,
+    warnings); SpecError if no window is usable."""
+    runs = [read_run(files) for files in group_logs(cfg.logs)]
+    cut = []
+    warnings = []
+    for i, run in enumerate(runs):
+        wind = run.metadata.get("wind")
+        if wind and not cfg.allow_evaluation_winds:
+            try:
+                check_training_winds([wind])
+            except SpecError:
+                raise SpecError(f"log {run.name} was recorded on the evaluation wind '{wind}' "
+                                "(random winds with seed < 1000 judge controllers): relearn on "
+                                "training winds, or pass --allow-evaluation-winds") from None
+        knobs = run.metadata.get("plant", "")
+        if knobs and knobs != cfg.plant:
+            warnings.append(f"log {run.name} ran the plant with knobs '{knobs}'; the learner "
+                                f"trains on its own model ('{cfg.plant}' = nominal if empty)")
+        cut.append(cut_windows(run, i, cfg.window_s, cfg.smoothing))
+    windows = [w for c in cut for w in c.windows]
+    if not windows:
+        longest = max(r.n_ticks for r in runs) * DT_TICK_S
+        skipped = sum(len(c.skipped) for c in cut)
+        raise SpecError(f"no usable window of {cfg.window_s:g} s in the logs (longest run "
+                        f"{longest:.1f} s, {skipped} window(s) skipped): give a shorter --window "
+                        "or longer logs")
+    if cfg.max_windows is not None and len(windows) > cfg.max_windows:
+        keep = np.unique(np.linspace(0, len(windows) - 1, cfg.max_windows).round().astype(int))
+        windows = [windows[k] for k in keep]
+    return runs, cut, windows, warnings
+
+
+def _per_window(target: RolloutTarget, theta: np.ndarray, seeds: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(log J, E_elec + KE_end - KE_start [J]) of each window, means over the noise seeds."""
+    n = len(target.scenarios)
+    log_j, energy = [], []
+    for s in seeds:
+        log_j.append(target.evaluate_each(theta, [s] * n))
+        energy.append([m["energy_elec_J"] + m["ke_end_J"] - ke0
+                       for m, ke0 in zip(target.last_metrics, target.ke_start_J)])
+    return np.mean(log_j, axis=0), np.mean(energy, axis=0)
+
+
+def _guard(target: RolloutTarget, theta0: np.ndarray, candidate: np.ndarray) -> tuple[dict, list[dict]]:
+    """Score input and candidate on every window with GUARD_SEEDS: (the guard's verdict, the
+    per-window log J and energy of both)."""
+    before_j, before_e = _per_window(target, theta0, GUARD_SEEDS)
+    after_j, after_e = _per_window(target, candidate, GUARD_SEEDS)
+    score0, score1 = float(before_j.mean()), float(after_j.mean())
+    passed = score1 >= score0
+    note = ("the relearned theta scores at least as well as the input on the logged windows"
+            if passed else
+            "kept the input theta's values: the relearned theta scored lower on the logged "
+            f"windows (log J {score1:.6g} < {score0:.6g}, guard seeds {list(GUARD_SEEDS)})")
+    gain = float(after_e.sum() / before_e.sum() - 1.0) if before_e.sum() > 0 else None
+    guard = {"passed": bool(passed), "kept_input": not passed, "seeds": list(GUARD_SEEDS),
+             "log_J_input": score0, "log_J_candidate": score1, "note": note,
+             "energy_gain_candidate": gain}
+    per_window = [{"log_J_input": float(b), "log_J_candidate": float(a),
+                   "energy_J_input": float(eb), "energy_J_candidate": float(ea)}
+                  for b, a, eb, ea in zip(before_j, after_j, before_e, after_e)]
+    return guard, per_window
+
+
+def relearn(cfg: RelearnConfig) -> dict:
+    """Relearn theta on the windows of cfg.logs; write OUT and the report; return the report."""
+    from learner.diagnostics import chain_diagnostics
+    from learner.parallel import run_chains
+    from learner.reward import RewardSettings, RolloutTarget
+    from plant_emulator.params import PlantParams
+
+    _check(cfg)
+    theta0, doc0, parent = load_input_theta(cfg.theta)
+    version0 = int(doc0.get("version", 0))
+    version = version0 + 1
+    if version > MAX_VERSION:
+        raise SpecError(f"theta {parent}: version {version0} + 1 does not fit the bus's 16-bit "
+                        "ParamVersion")
+    plant = PlantParams().with_knobs(cfg.plant)
+    plant = plant if cfg.noise else plant.without_noise()
+    settings = RewardSettings(cfg.reward, cfg.q, count_ke=True)
+    runs, cut, windows, warnings = _windows_of(cfg)
+    logged = sorted({v for r in runs for v in r.param_versions})
+    if logged and max(logged) >= version:
+        warnings.append(f"the logged controller ran ParamVersion {max(logged)}: it refuses a "
+                        f"block of version {version} (BlockVersion must be greater)")
+    winds = [w.wind for w in windows]
+    initial = [(w.omega0_rad_s, w.i_l0_a) for w in windows]
+
+    def make() -> RolloutTarget:
+        return RolloutTarget(winds, cfg.window_s, plant, settings, noise=cfg.noise,
+                             initial=initial)
+
+    t0 = time.perf_counter()
+    chains = run_chains(make, theta0, cfg.iterations, cfg.chains, cfg.seed, tag=RELEARN_TAG,
+                        processes=cfg.processes, progress=cfg.progress, desc="relearn",
+                        step=cfg.step, adaptive=cfg.adaptive)
+    wall = time.perf_counter() - t0
+    target = make()
+    best, candidate, selection = select_chain(target, chains)
+    guard, per_window = _guard(target, theta0, candidate)
+    theta = candidate if guard["passed"] else theta0
+    diag = chain_diagnostics(chains)
+    policy = doc0.get("policy", "rbf-paper")
+    report = {
+        "command": cfg.command,
+        "input": {"theta": parent, "version": version0, "policy": policy,
+                  "values": [float(x) for x in theta0]},
+        "output": {"theta": cfg.out, "version": version, "kept_input": guard["kept_input"]},
+        "settings": {"window_s": cfg.window_s, "iterations": cfg.iterations,
+                     "chains": cfg.chains, "seed": cfg.seed, "reward": cfg.reward,
+                     "q": settings.q_value, "count_ke": True, "step": cfg.step,
+                     "adaptive": cfg.adaptive, "noise": cfg.noise, "plant": cfg.plant,
+                     "smoothing": cfg.smoothing, "max_windows": cfg.max_windows,
+                     "chain_tag": RELEARN_TAG},
+        "runs": [_run_summary(i, r, c) for i, (r, c) in enumerate(zip(runs, cut))],
+        "windows": [dict(w.as_json(), **scores) for w, scores in zip(windows, per_window)],
+        "windows_used": len(windows),
+        "windows_skipped": sum(len(c.skipped) for c in cut),
+        "scores": {"selection_seeds": list(SELECT_SEEDS), "chains_log_J": selection,
+                   "selected_chain": best, "candidate": [float(x) for x in candidate]},
+        "guard": guard,
+        "diagnostics": diag,
+        "wall_s": wall,
+        "warnings": warnings,
+    }
+    theta_doc = {
+        "policy": policy, "theta": [float(x) for x in theta], "version": version,
+        "stage": "relearn", "parent": parent, "parent_version": version0,
+        "command": cfg.command, "seed": cfg.seed, "iterations": cfg.iterations,
+        "chains": cfg.chains, "selected_chain": best, "reward": cfg.reward,
+        "q": settings.q_value,
+        "normalisation": NORMALISATION[cfg.reward]
+                         + (" with E_elec + KE_end - KE_start" if cfg.reward == "energy" else ""),
+        "step": cfg.step, "adaptive": cfg.adaptive, "noise": cfg.noise, "plant": cfg.plant,
+        "logs": [[str(f) for f in r.files] for r in runs],
+        "window_s": cfg.window_s,
+        "windows": [{"run": w.run, "start_s": round(w.start_s, 2)} for w in windows],
+        "smoothing": cfg.smoothing,
+        "log_J": guard["log_J_candidate" if guard["passed"] else "log_J_input"],
+        "log_J_theta0": guard["log_J_input"],
+        "log_J_candidate": guard["log_J_candidate"],
+        "guard": {k: guard[k] for k in ("passed", "kept_input", "seeds", "note")},
+        "energy_gain": guard["energy_gain_candidate"] if guard["passed"] else 0.0,
+        "acceptance": diag["acceptance"][best], "acceptance_all": diag["acceptance"],
+        "rhat_max": diag.get("rhat_max"), "ess_min": diag.get("ess_min"),
+        "wall_s": wall, "report": str(cfg.report_dir),
+    }
+    _write_report(cfg.report_dir, report, chains, theta0, cut, runs)
+    _write_atomic(Path(cfg.out), (json.dumps(theta_doc, indent=1) + "\n").encode())
+    return report
+
+
+def _run_summary(index: int, run: LoggedRun, cut: RunWindows) -> dict:
+    """One run's entry in report.json: files, ticks, windows used and skipped, wind check."""
+    return {"run": index, "files": [str(f) for f in run.files], "complete": run.complete,
+            "metadata": run.metadata, "first_tick": run.first_tick,
+            "duration_s": round(run.n_ticks * DT_TICK_S, 2),
+            "missing_ticks": int(np.sum(~np.isfinite(run.u_w_m_s))),
+            "duplicate_ticks": run.duplicate_ticks, "param_versions": run.param_versions,
+            "policy_ids": run.policy_ids, "windows_used": len(cut.windows),
+            "windows_skipped": cut.skipped, "unused_tail_s": round(cut.tail_s, 2),
+            "anemometer_noise_sd_m_s": run.noise_sd_m_s,
+            "wind_residual_sd_m_s": cut.residual_sd_m_s(run)}
+
+
+def _write_report(report_dir: Path, report: dict, chains: list[Chain], theta0: np.ndarray,
+                  cut: list[RunWindows], runs: list[LoggedRun]) -> None:
+    """report.json, chains.npz, trace.png and windows.png into report_dir (each atomically)."""
+    from learner.diagnostics import trace_plot
+
+    buf = io.BytesIO()
+    save_chains(buf, chains, theta0)
+    _write_atomic(report_dir / "chains.npz", buf.getvalue())
+    buf = io.BytesIO()
+    trace_plot(chains, buf, f"relearn K={len(chains)} reward={report['settings']['reward']} "
+                            f"acc={report['diagnostics']['acceptance_mean']:.2f}")
+    _write_atomic(report_dir / "trace.png", buf.getvalue())
+    _write_atomic(report_dir / "windows.png", _windows_png(report, cut, runs))
+    _write_atomic(report_dir / "report.json", (json.dumps(report, indent=1) + "\n").encode())
+
+
+def _windows_png(report: dict, cut: list[RunWindows], runs: list[LoggedRun]) -> bytes:
+    """Top: reconstructed wind of each run over simulated time, skipped windows shaded.
+    Bottom: log J per used window (guard seeds), input vs candidate."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(10, 6.5))
+    window_s = report["settings"]["window_s"]
+    for i, (run, c) in enumerate(zip(runs, cut)):
+        t = (run.first_tick + np.arange(run.n_ticks)) * DT_TICK_S
+        top.plot(t, c.wind_m_s, lw=0.8, label=f"run {i}: {Path(run.name).name}")
+        for s in c.skipped:
+            top.axvspan(s["start_s"], s["start_s"] + window_s, color="tab:red", alpha=0.15)
+    top.set_xlabel("simulated time [s]")
+    top.set_ylabel("U_w (denoised) [m/s]")
+    windows = report["windows"]
+    top.set_title(f"{len(windows)} window(s) of {window_s:g} s used, "
+                  f"{report['windows_skipped']} skipped (shaded)", fontsize=9)
+    top.legend(fontsize=7, loc="upper right")
+    x = np.arange(len(windows))
+    bottom.plot(x, [w["log_J_input"] for w in windows], "o-", label="input theta")
+    bottom.plot(x, [w["log_J_candidate"] for w in windows], "x--",
+                label="relearned (candidate)")
+    bottom.set_xticks(x, [f"r{w['run']}@{w['start_s']:g}s" for w in windows], fontsize=7,
+                      rotation=45 if len(windows) > 8 else 0)
+    bottom.set_ylabel("log J (guard seeds)")
+    guard = report["guard"]
+    verdict = "written" if guard["passed"] else "rejected by the guard, input kept"
+    bottom.set_title(f"mean log J {guard['log_J_input']:.6g} -> {guard['log_J_candidate']:.6g} "
+                     f"({verdict})", fontsize=9)
+    bottom.legend(fontsize=7)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    return buf.getvalue()
