@@ -23,7 +23,9 @@ Provided
     ``send_raw(msg)``       send a prepared can.Message (fault injection).
     ``start()`` / ``stop()`` / ``run()``  open the bus and Notifier / ask the node to stop / start,
                   main, close. A node may be stopped from any thread (``stop()`` sets
-                  ``stopping``); ``started`` is set once the bus is open.
+                  ``stopping``); ``started`` is set once the bus is open. ``kill()`` = stop()
+                  and drop every frame from then on unseen (a thread node killed as a process
+                  would be, for fault injection).
     ``report()``            frames_sent, frames_received, frames_rejected (+ by reason), result().
 
 One Bus object per node (python-can allows one active Notifier per bus). Listener exceptions are
@@ -52,6 +54,7 @@ class Node(can.Listener):
         self.encoder = Encoder()
         self.decoder = Decoder(self.consumes)
         self.stopping = threading.Event()
+        self.killed = False
         self.started = threading.Event()
         self.frames_sent = 0
         self.send_errors = 0
@@ -82,6 +85,10 @@ class Node(can.Listener):
         """Stop the node (idempotent, from any thread); the bus closes once main() returns."""
         self.stopping.set()
 
+    def kill(self) -> None:
+        self.killed = True
+        self.stop()
+
     def close(self) -> None:
         if self._notifier is not None:
             self._notifier.stop(timeout=1.0)
@@ -106,6 +113,8 @@ class Node(can.Listener):
 
     # ---- frames --------------------------------------------------------------------------------
     def on_message_received(self, msg: can.Message) -> None:  # can.Listener API
+        if self.killed:
+            return  # killed (fault injection): hears nothing more, like a SIGKILLed process
         try:
             self.on_raw(msg)
             decoded = self.decoder.decode(msg)

@@ -101,24 +101,24 @@ def test_every_rejected_frame_is_counted_by_reason_and_never_applied(bus):
 
 
 def test_killed_controller_leaves_the_plant_in_its_safe_law_within_100_ms(bus):
-    spec = BenchSpec("step:10", "kw2", 4.0, seed=1, lockstep_timeout_s=0.05, safe_wait_s=0.002)
+    spec = BenchSpec("step:10", "kw2", 4.0, seed=1, lockstep_timeout_s=0.25, safe_wait_s=0.002)
     result = run_bench(spec, bus, faults=[Fault(150, "kill_controller")])
     assert result["ticks"] == 400                    # the run completes
     assert "command_timeout" in result["faults"]     # the fault is recorded
     last = node(result, "plant")
     first_safe = result["first_safe_tick"]
     assert first_safe is not None
-    # the last command applied answered tick <= 150; the safe law holds 10 periods later at most
-    applied = result["applied_ticks"]
-    assert 149 <= applied <= 151
-    assert first_safe - (applied - 1) <= 10
+    # thread nodes: the kill happens exactly before tick 150 is published, so ticks 0..149 are
+    # answered and the 10th silent period (tick 159, 100 ms) enters the safe law
+    assert result["applied_ticks"] == 150 and last["last_command_tick"] == 149
+    assert first_safe == 159 and result["faults_injected"] == {"kill_controller": 1}
     assert result["safe_law_ticks"] == 400 - first_safe
     assert result["max_current_A"] <= spec.plant_params().i_max_a + 1e-9
     assert last["listener_errors"] == 0
 
 
 def test_restarted_controller_takes_over_again(bus):
-    spec = BenchSpec("step:10", "kw2", 5.0, seed=1, lockstep_timeout_s=0.05, safe_wait_s=0.002)
+    spec = BenchSpec("step:10", "kw2", 5.0, seed=1, lockstep_timeout_s=0.25, safe_wait_s=0.002)
     result = run_bench(spec, bus, faults=[Fault(100, "kill_controller"),
                                           Fault(250, "restart_controller")])
     assert result["ticks"] == 500

@@ -61,7 +61,7 @@ def test_cli_soak_without_faults_is_exact_and_writes_its_files(tmp_path):
 
 
 def test_standard_faults_are_injected_rejected_and_recovered_from():
-    res = soak(HOURS, resolve_bus("virtual"), faults="standard", lockstep_timeout_s=0.05,
+    res = soak(HOURS, resolve_bus("virtual"), faults="standard", lockstep_timeout_s=0.25,
                progress=False)
     inj = res["faults_injected"]
     assert inj == {"corrupt_crc": 3, "bad_dlc": 3, "unknown_id": 3, "out_of_range": 3,

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 from bench.commands.common import add_scenario_args, print_metrics
 
+SUPERVISOR_ACTIONS = ("kill_controller", "restart_controller")
 FAULT_ACTIONS = ("kill_controller", "restart_controller", "corrupt_crc", "bad_dlc", "unknown_id",
                  "out_of_range", "replay", "flood", "corrupt_meas", "param_block")
 
@@ -283,7 +284,13 @@ class _OneCpu:
 
 
 class _ThreadSupervisor:
-    """All nodes as threads of this process (python-can's `virtual` bus), on one CPU (_OneCpu)."""
+    """All nodes as threads of this process (python-can's `virtual` bus), on one CPU (_OneCpu).
+
+    Kills and restarts of the controller run in the plant's tick hook, before tick k is
+    published, so they happen exactly at tick k (from the injector's thread they landed one to
+    three ticks late, depending on the scheduler); frame faults go through the injector node.
+    With node processes the injector does both, as asynchronously as a real SIGKILL.
+    """
 
     def __init__(self, spec: BenchSpec, bus, log: str | None, metadata: dict,
                  tick_hook: Callable[[int], None] | None = None):
@@ -315,7 +322,7 @@ class _ThreadSupervisor:
         with self._lock:
             for node, t in self.threads:
                 if node.role == "controller" and t.is_alive():
-                    node.stop()
+                    node.kill()
                     t.join(5.0)
 
     def restart_controller(self) -> None:
@@ -328,15 +335,30 @@ class _ThreadSupervisor:
         with _OneCpu() as self.cpu:
             return self._run(faults)
 
+    def _on_tick(self, k: int) -> None:
+        for f in self._actions.pop(k, ()):
+            for _ in range(f.count):
+                (self.kill_controller if f.action == "kill_controller"
+                 else self.restart_controller)()
+            self._done[f.action] += f.count
+        if self.tick_hook is not None:
+            self.tick_hook(k)
+
     def _run(self, faults: list[Fault]) -> tuple[dict, list[dict], bool]:
+        self._actions: dict[int, list[Fault]] = {}
+        self._done: Counter[str] = Counter()
+        for f in faults:
+            if f.action in SUPERVISOR_ACTIONS:
+                self._actions.setdefault(f.tick, []).append(f)
+        on_bus = [f for f in faults if f.action not in SUPERVISOR_ACTIONS]
         ctrl = make_controller_node(self.spec, self.bus, policy=self.policy)
         self.controllers.append(ctrl)
         self._start(ctrl)
         if self.log:
             self._start(make_recorder_node(self.bus, self.log, self.metadata))
-        if faults:
-            self._start(Injector.make(self.bus, faults, self))
-        plant = make_plant_node(self.spec, self.bus, self.scenario, self.tick_hook)
+        if on_bus:
+            self._start(Injector.make(self.bus, on_bus, self))
+        plant = make_plant_node(self.spec, self.bus, self.scenario, self._on_tick)
         interrupted = False
         self._start(plant)
         plant_thread = self.threads[-1][1]
@@ -355,6 +377,8 @@ class _ThreadSupervisor:
         plant_report = self.reports.get(id(plant), {})
         others = [self.reports[id(n)] for n, _ in self.threads
                   if n is not plant and id(n) in self.reports]
+        if self._done:
+            others.append({"role": "supervisor", "injected": dict(self._done)})
         return plant_report, others, interrupted
 
 
@@ -557,7 +581,9 @@ def run_bench(spec: BenchSpec, bus, faults: list[Fault] | None = None, log: str 
     for r in counted:
         by_reason.update(r.get("frames_rejected_by_reason", {}))
     ctrl = [r for r in others if r.get("role") == "controller"]
-    injected = next((r.get("injected", {}) for r in others if r.get("role") == "injector"), {})
+    injected: Counter[str] = Counter()
+    for r in others:
+        injected.update(r.get("injected", {}))
     out = dict(plant_rep["metrics"])
     out.update({
         "wind": spec.wind, "seed": spec.seed, "noise": spec.noise,
@@ -582,7 +608,7 @@ def run_bench(spec: BenchSpec, bus, faults: list[Fault] | None = None, log: str 
         "safe_law_entries": plant_rep["safe_law_entries"],
         "first_safe_tick": plant_rep["first_safe_tick"],
         "param_version": ctrl[-1].get("param_version") if ctrl else None,
-        "faults_injected": injected,
+        "faults_injected": dict(injected),
         "log": next((r.get("files") for r in others if r.get("role") == "recorder"), None),
         "wall_s": plant_rep["run_wall_s"],
         "wall_total_s": wall_total,
