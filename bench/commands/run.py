@@ -301,16 +301,23 @@ class _ThreadSupervisor:
         self.log, self.metadata = log, metadata
         self.threads: list[tuple[object, threading.Thread]] = []
         self.reports: dict[int, dict] = {}
+        # set once a node's report is stored; waited on instead of Thread.join, which a Ctrl-C
+        # can interrupt into reporting a live thread as finished (seen in CI: no plant report)
+        self.finished: dict[int, threading.Event] = {}
         self.controllers: list = []
         self._lock = threading.Lock()
 
     def _start(self, node) -> None:
+        done = self.finished[id(node)] = threading.Event()
+
         def target():
             try:
                 self.reports[id(node)] = node.run()
             except Exception as exc:  # noqa: BLE001 - reported, the run goes on
                 self.reports[id(node)] = {"role": node.role, "error": repr(exc)}
                 node.started.set()
+            finally:
+                done.set()
 
         t = threading.Thread(target=target, name=f"bench-{node.role}", daemon=True)
         self.threads.append((node, t))
@@ -320,10 +327,10 @@ class _ThreadSupervisor:
 
     def kill_controller(self) -> None:
         with self._lock:
-            for node, t in self.threads:
-                if node.role == "controller" and t.is_alive():
+            for node, _ in self.threads:
+                if node.role == "controller" and not self.finished[id(node)].is_set():
                     node.kill()
-                    t.join(5.0)
+                    self.finished[id(node)].wait(5.0)
 
     def restart_controller(self) -> None:
         with self._lock:
@@ -361,19 +368,19 @@ class _ThreadSupervisor:
         plant = make_plant_node(self.spec, self.bus, self.scenario, self._on_tick)
         interrupted = False
         self._start(plant)
-        plant_thread = self.threads[-1][1]
+        plant_done = self.finished[id(plant)]
         try:
-            while plant_thread.is_alive():
-                plant_thread.join(0.2)
+            while not plant_done.wait(0.2):
+                pass
         except KeyboardInterrupt:
             interrupted = True
             plant.stop()
-            plant_thread.join(10.0)
+            plant_done.wait(10.0)
         time.sleep(0.02)  # let the last frames reach every listener
-        for node, t in self.threads:
+        for node, _ in self.threads:
             node.stop()
-        for node, t in self.threads:
-            t.join(10.0)
+        for node, _ in self.threads:
+            self.finished[id(node)].wait(10.0)
         plant_report = self.reports.get(id(plant), {})
         others = [self.reports[id(n)] for n, _ in self.threads
                   if n is not plant and id(n) in self.reports]
