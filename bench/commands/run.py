@@ -299,16 +299,16 @@ class _ThreadSupervisor:
         self.scenario = spec.scenario()
         self.policy = self.scenario.bind(spec.controller)
         self.log, self.metadata = log, metadata
-        self.threads: list[tuple[object, threading.Thread]] = []
+        # every node started, with an event set once its report is stored: waited on instead of
+        # Thread.join, which a Ctrl-C can interrupt into reporting a live thread as finished
+        # (Python 3.11; seen in CI as a missing plant report)
+        self.nodes: list[tuple[object, threading.Event]] = []
         self.reports: dict[int, dict] = {}
-        # set once a node's report is stored; waited on instead of Thread.join, which a Ctrl-C
-        # can interrupt into reporting a live thread as finished (seen in CI: no plant report)
-        self.finished: dict[int, threading.Event] = {}
-        self.controllers: list = []
         self._lock = threading.Lock()
 
-    def _start(self, node) -> None:
-        done = self.finished[id(node)] = threading.Event()
+    def _start(self, node) -> threading.Event:
+        """Run the node in a daemon thread once its bus is open; returns its finished event."""
+        done = threading.Event()
 
         def target():
             try:
@@ -319,24 +319,22 @@ class _ThreadSupervisor:
             finally:
                 done.set()
 
-        t = threading.Thread(target=target, name=f"bench-{node.role}", daemon=True)
-        self.threads.append((node, t))
-        t.start()
+        self.nodes.append((node, done))
+        threading.Thread(target=target, name=f"bench-{node.role}", daemon=True).start()
         if not node.started.wait(30.0):
             raise RuntimeError(f"{node.role} node did not start")
+        return done
 
     def kill_controller(self) -> None:
         with self._lock:
-            for node, _ in self.threads:
-                if node.role == "controller" and not self.finished[id(node)].is_set():
+            for node, done in self.nodes:
+                if node.role == "controller" and not done.is_set():
                     node.kill()
-                    self.finished[id(node)].wait(5.0)
+                    done.wait(5.0)
 
     def restart_controller(self) -> None:
         with self._lock:
-            node = make_controller_node(self.spec, self.bus, policy=self.policy)
-            self.controllers.append(node)
-            self._start(node)
+            self._start(make_controller_node(self.spec, self.bus, policy=self.policy))
 
     def run(self, faults: list[Fault]) -> tuple[dict, list[dict], bool]:
         with _OneCpu() as self.cpu:
@@ -358,17 +356,14 @@ class _ThreadSupervisor:
             if f.action in SUPERVISOR_ACTIONS:
                 self._actions.setdefault(f.tick, []).append(f)
         on_bus = [f for f in faults if f.action not in SUPERVISOR_ACTIONS]
-        ctrl = make_controller_node(self.spec, self.bus, policy=self.policy)
-        self.controllers.append(ctrl)
-        self._start(ctrl)
+        self._start(make_controller_node(self.spec, self.bus, policy=self.policy))
         if self.log:
             self._start(make_recorder_node(self.bus, self.log, self.metadata))
         if on_bus:
             self._start(Injector.make(self.bus, on_bus, self))
         plant = make_plant_node(self.spec, self.bus, self.scenario, self._on_tick)
         interrupted = False
-        self._start(plant)
-        plant_done = self.finished[id(plant)]
+        plant_done = self._start(plant)
         try:
             while not plant_done.wait(0.2):
                 pass
@@ -377,12 +372,12 @@ class _ThreadSupervisor:
             plant.stop()
             plant_done.wait(10.0)
         time.sleep(0.02)  # let the last frames reach every listener
-        for node, _ in self.threads:
+        for node, _ in self.nodes:
             node.stop()
-        for node, _ in self.threads:
-            self.finished[id(node)].wait(10.0)
+        for _, done in self.nodes:
+            done.wait(10.0)
         plant_report = self.reports.get(id(plant), {})
-        others = [self.reports[id(n)] for n, _ in self.threads
+        others = [self.reports[id(n)] for n, _ in self.nodes
                   if n is not plant and id(n) in self.reports]
         if self._done:
             others.append({"role": "supervisor", "injected": dict(self._done)})
