@@ -107,7 +107,6 @@ class Encoder:
     def __init__(self, path: str | Path = DBC_PATH):
         self._by_name = {i.name: i for i in _infos(path).values()}
         self._counters: dict[str, int] = {}
-        self.sent: Counter[str] = Counter()
 
     def frame_id(self, name: str) -> int:
         return self._by_name[name].msg.frame_id
@@ -161,15 +160,6 @@ class Decoder:
     @property
     def rejected(self) -> int:
         return sum(self.rejects.values())
-
-    def reset_counter(self, frame_id: int | None = None) -> None:
-        """Forget counter history (all frames or one frame ID)."""
-        if frame_id is None:
-            self._last.clear()
-            self._candidate.clear()
-        else:
-            self._last.pop(frame_id, None)
-            self._candidate.pop(frame_id, None)
 
     def _reject(self, reason: str) -> None:
         self.rejects[reason] += 1

@@ -49,11 +49,15 @@ from plant_emulator.plant import Plant
 SAFE_AFTER_TICKS = 10
 
 
+_NOMINAL = PlantParams()
+_SAFE_K, _SAFE_B, _SAFE_KT = kw2_gain(_NOMINAL), _NOMINAL.b_fr_nms_rad, _NOMINAL.k_t_nm_a
+
+
 def safe_current_a(omega_meas_rad_s: float, params: PlantParams) -> float:
-    """The plant's built-in load law: I = (K omega^2 - b_fr omega) / K_t, nominal K, in [0, I_max]."""
-    nominal = PlantParams()
+    """The plant's built-in load law: I = (K omega^2 - b_fr omega) / K_t, nominal K, b_fr and
+    K_t (computed once), in [0, I_max]."""
     w = omega_meas_rad_s
-    i = (kw2_gain(nominal) * w * w - nominal.b_fr_nms_rad * w) / nominal.k_t_nm_a
+    i = (_SAFE_K * w * w - _SAFE_B * w) / _SAFE_KT
     return min(max(i, 0.0), params.i_max_a)
 
 
@@ -81,6 +85,8 @@ class PlantNode(Node):
         self._lock = threading.Lock()
         self._event = threading.Event()
         self._waiting = -1        # lockstep: tick whose command we wait for
+        self._t_pub_k = 0.0       # lockstep: when z of that tick was published [perf_counter s]
+        self._probe = False       # lockstep: the controller is back, wait a full timeout
         self._z = np.zeros(4)
         self._i_ref = 0.0
         self._missed = 0
@@ -104,7 +110,6 @@ class PlantNode(Node):
         self.last_command_tick = -1
         self.overruns = 0
         self.run_wall_s = 0.0
-        self.ever_safe = False
         self.safe = False
         self.controller_status: dict | None = None
         self._lim = {sig: _limits(msg, sig) for msg, sig in (
@@ -161,7 +166,7 @@ class PlantNode(Node):
         self.send("PlantStatus", {"PlantMode": mode, "Faults": faults & 0x7, "Tick": tick,
                                   "TimingMode": self._timing})
 
-    def _mode(self, tick: int) -> int:
+    def _mode(self) -> int:
         if self.plant.protection_active:
             return MODE_PROTECTION
         if self.safe:
@@ -171,7 +176,6 @@ class PlantNode(Node):
     def _enter_safe(self, tick: int) -> None:
         if not self.safe:
             self.safe = True
-            self.ever_safe = True
             self.safe_entries += 1
             if self.first_safe_tick is None:
                 self.first_safe_tick = tick
@@ -225,7 +229,7 @@ class PlantNode(Node):
         self._waiting = k
         self._alive = False
         self._t_pub_k = time.perf_counter()
-        self._publish(self._z, k, self._mode(k))
+        self._publish(self._z, k, self._mode())
 
     def _finish_tick(self, i_ref: float | None) -> None:
         """Step the plant with the tick's command, or after a timeout (i_ref None); lock held."""
@@ -261,9 +265,6 @@ class PlantNode(Node):
         else:
             self._event.set()
 
-    _probe = False
-    _t_pub_k = 0.0
-
     def _run_realtime(self) -> None:
         plant = self.plant
         period = self.period_s
@@ -277,7 +278,7 @@ class PlantNode(Node):
             if self.tick_hook is not None:
                 self.tick_hook(k)
             self._t_pub[k & self._ring] = time.perf_counter()
-            self._publish(z, k, self._mode(k))
+            self._publish(z, k, self._mode())
             boundary = t0 + (k + 1) * period
             wait_until(boundary)
             late = time.perf_counter() - boundary
@@ -313,7 +314,7 @@ class PlantNode(Node):
 
     # ---- report --------------------------------------------------------------------------------
     def result(self) -> dict:
-        extra = F_CMD_TIMEOUT if self.ever_safe else 0
+        extra = F_CMD_TIMEOUT if self.safe_entries else 0
         return {
             "metrics": self.plant.metrics(extra_faults=extra),
             "ticks": self.plant.tick,
@@ -321,7 +322,7 @@ class PlantNode(Node):
             "n_ticks": self.plant.n_ticks,
             "command_timeouts": self.command_timeouts,
             "timeout_spans": self.timeout_spans,
-            "deadline_misses": self.deadline_misses if self.mode == "realtime" else 0,
+            "deadline_misses": self.deadline_misses,  # counted by the realtime loop only
             "commands_applied": self.commands_applied,
             "applied_ticks": self.applied_ticks,
             "safe_law_ticks": self.safe_law_ticks,
