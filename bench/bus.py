@@ -45,6 +45,16 @@ class BusConfig:
         """True when the nodes must share one process (python-can's in-process virtual bus)."""
         return self.interface == "virtual"
 
+    def node_threads(self, nodes: str = "auto") -> bool:
+        """Whether the nodes run as threads of this process, for ``--nodes`` auto | threads |
+        processes (auto: threads on ``virtual``, processes elsewhere). SpecError for processes
+        on ``virtual``, which only connects Bus objects of one process."""
+        threads = self.threads if nodes == "auto" else nodes == "threads"
+        if not threads and self.interface == "virtual":
+            raise SpecError("the 'virtual' interface only connects threads of one process: "
+                            "use --nodes threads (the default) or --interface socketcan")
+        return threads
+
     def describe(self) -> str:
         return f"{self.interface}:{self.channel}"
 

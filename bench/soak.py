@@ -387,7 +387,7 @@ def soak(hours: float, bus, wind: str = "dryden:seed=1", controller: str = "rlmc
     from bench.commands.run import BenchSpec, run_bench
 
     t_start = time.perf_counter()
-    threads = bus.threads if nodes == "auto" else nodes == "threads"
+    threads = bus.node_threads(nodes)
     validate(hours, wind, controller, plant, threads)
     spec = BenchSpec(wind, controller, hours * 3600.0, plant, noise, seed, "lockstep",
                      lockstep_timeout_s=lockstep_timeout_s)

@@ -23,7 +23,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from bench.commands.common import add_scenario_args, print_metrics
+from bench.commands.common import add_scenario_args, positive_seconds, print_metrics
 
 SUPERVISOR_ACTIONS = ("kill_controller", "restart_controller")
 FAULT_ACTIONS = ("kill_controller", "restart_controller", "corrupt_crc", "bad_dlc", "unknown_id",
@@ -43,7 +43,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--log", metavar="FILE.mcap", help="record the bus (bench/recorder.py)")
     parser.add_argument("--nodes", choices=("auto", "threads", "processes"), default="auto",
                         help="auto: threads on 'virtual', separate processes otherwise")
-    parser.add_argument("--lockstep-timeout", type=float, default=0.25, metavar="S",
+    parser.add_argument("--lockstep-timeout", type=positive_seconds, default=0.25, metavar="S",
                         help="lockstep: wall seconds the plant waits for a tick's command "
                              "(default 0.25; raise it on slow machines)")
     parser.set_defaults(func=run)
@@ -559,12 +559,7 @@ def run_bench(spec: BenchSpec, bus, faults: list[Fault] | None = None, log: str 
     ``tick_hook(k)`` is called at the start of every plant tick k (10 ms simulated): inside the
     plant node with threads, from a PlantStatus listener in this process with processes.
     """
-    threads = bus.threads if nodes == "auto" else nodes == "threads"
-    if not threads and bus.interface == "virtual":
-        from plant_emulator.errors import SpecError
-
-        raise SpecError("the 'virtual' interface only connects threads of one process: "
-                        "use --nodes threads (the default) or --interface socketcan")
+    threads = bus.node_threads(nodes)
     from bench import __version__
 
     metadata = {"wind": spec.wind, "seed": spec.seed, "controller": spec.controller,
@@ -627,16 +622,13 @@ def run_bench(spec: BenchSpec, bus, faults: list[Fault] | None = None, log: str 
 def run(args: argparse.Namespace) -> int:
     from bench.bus import resolve_bus
     from controller.policies import parse_controller
-    from plant_emulator.errors import SpecError
 
     bus = resolve_bus(args.interface, args.channel)
-    if not (args.lockstep_timeout > 0):
-        raise SpecError("--lockstep-timeout must be > 0 s")
     spec = BenchSpec(args.wind, args.controller, args.duration, args.plant, args.noise, args.seed,
                      args.mode, lockstep_timeout_s=args.lockstep_timeout)
     parse_controller(args.controller)  # bad specs: one line, exit 2, before any node starts
     spec.scenario()
-    threads = bus.threads if args.nodes == "auto" else args.nodes == "threads"
+    threads = bus.node_threads(args.nodes)
     if bus.notice:
         sys.stderr.write(bus.notice + "\n")
     elif threads:

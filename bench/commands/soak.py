@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bench.commands.common import positive_number
+from bench.commands.common import positive_number, positive_seconds
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -40,7 +40,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--channel", metavar="CH", help="python-can channel (e.g. vcan0)")
     parser.add_argument("--nodes", choices=("auto", "threads", "processes"), default="auto",
                         help="auto: threads on 'virtual', separate processes otherwise")
-    parser.add_argument("--lockstep-timeout", type=float, default=0.25, metavar="S",
+    parser.add_argument("--lockstep-timeout", type=positive_seconds, default=0.25, metavar="S",
                         help="wall seconds the plant waits for a tick's command (default 0.25)")
     parser.set_defaults(func=run)
 
@@ -50,15 +50,9 @@ def run(args: argparse.Namespace) -> int:
     from bench.commands.common import print_metrics
     from bench.soak import soak, validate, writable_dir
     from bench.soak_report import TABLE_KEYS, write_outputs
-    from plant_emulator.errors import SpecError
 
-    if not (args.lockstep_timeout > 0):
-        raise SpecError("--lockstep-timeout must be > 0 s")
     bus = resolve_bus(args.interface, args.channel)
-    threads = bus.threads if args.nodes == "auto" else args.nodes == "threads"
-    if not threads and bus.threads:
-        raise SpecError("--nodes processes needs a bus between processes (e.g. --interface "
-                        "socketcan); 'virtual' only connects threads of one process")
+    threads = bus.node_threads(args.nodes)
     validate(args.hours, args.wind, args.controller, args.plant, threads)
     out = writable_dir(args.out)
     if bus.notice:

@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 
 from bench import guest
+from bench.commands.common import positive_seconds
 from plant_emulator.errors import SpecError
 
 EXAMPLE = "bench vm -- .venv/bin/python -m pytest -m vcan tests/vcan -q"
@@ -24,7 +25,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=f"example: {EXAMPLE}",
     )
-    parser.add_argument("--timeout", type=float, default=guest.DEFAULT_TIMEOUT_S, metavar="S",
+    parser.add_argument("--timeout", type=positive_seconds, default=guest.DEFAULT_TIMEOUT_S, metavar="S",
                         help="kill the guest after S seconds, boot included (default %(default)g)")
     parser.add_argument("--mem", type=int, default=guest.DEFAULT_MEM_MB, metavar="M",
                         help="guest memory in MiB (default %(default)d)")
@@ -45,8 +46,6 @@ def run(args: argparse.Namespace) -> int:
     command = args.command[1:] if args.command[:1] == ["--"] else args.command
     if not command:
         raise SpecError(f"give the command to run after --, e.g. {EXAMPLE}")
-    if args.timeout <= 0:
-        raise SpecError(f"--timeout must be a positive number of seconds, not {args.timeout:g}")
     if args.mem < 256:
         raise SpecError(f"--mem is in MiB and needs at least 256, not {args.mem}")
     try:
