@@ -11,12 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench.simulator import RunResult  # noqa: E402
-from plant_emulator.params import CP_STAR, LAMBDA_STAR, PlantParams  # noqa: E402
-
-
-def nominal_power_w(u: np.ndarray, plant: PlantParams) -> np.ndarray:
-    """P* = rho C_p* r_r l_b U^3 [W], the ideal mechanical power of the wind."""
-    return plant.rho_kg_m3 * CP_STAR * plant.r_r_m * plant.l_b_m * u**3
+from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w  # noqa: E402
 
 
 def time_response(runs: dict[str, RunResult], plant: PlantParams, path: str | Path,
@@ -26,7 +21,7 @@ def time_response(runs: dict[str, RunResult], plant: PlantParams, path: str | Pa
     first = next(iter(runs.values()))
     t = first.column("t_s")
     u = first.column("u_w_m_s")
-    axes[0].plot(t, nominal_power_w(u, plant), "k--", lw=1, label="P* (nominal)")
+    axes[0].plot(t, p_star_w(u, plant), "k--", lw=1, label="P* (nominal)")
     axes[1].plot(t, LAMBDA_STAR * u / plant.r_r_m, "k--", lw=1, label="omega* = lambda* U / r")
     for name, run in runs.items():
         t = run.column("t_s")

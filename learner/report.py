@@ -251,7 +251,7 @@ def _plt():
 
 
 def _plot_onset(path, names, res):
-    from learner.reward import p_star_w
+    from plant_emulator.params import p_star_w
     from plant_emulator.params import LAMBDA_STAR, PlantParams
 
     plt = _plt()
@@ -285,7 +285,7 @@ def _plot_onset(path, names, res):
 
 
 def _plot_dryden(path, traces):
-    from learner.reward import p_star_w
+    from plant_emulator.params import p_star_w
 
     if not traces:
         return

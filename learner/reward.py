@@ -16,10 +16,9 @@ energy reward counts the change of the rotor's kinetic energy too, E_elec + KE_e
 (for rollouts that start from a spinning rotor, e.g. windows cut from a log: otherwise a policy
 that merely slows the rotor down would be paid for the stored energy it drains).
 
-The paper reward is computed from the rollout's recorded trace (u_w_m_s and p_aero_w every 10 ms,
-with C_p* and the rotor constants of :class:`PlantParams`), or, when the simulator reports it, from
-the metric ``power_deficit_sq_W2s`` (the same sum accumulated without a trace); the energy reward
-from the metric energy_elec_J (no trace): mean_t P_elec = E_elec / T. The learner never reads the
+The paper reward is computed from the simulator's metric ``power_deficit_sq_W2s`` (the integral
+of (P_star - P_aero)^2, accumulated by the rollout kernel without a trace), the energy reward from
+the metric energy_elec_J: mean_t P_elec = E_elec / T. The learner never reads the
 plant's equations. Every call draws fresh sensor-noise seeds from the chain's RNG, so J-hat is a
 random estimate (the pseudo-marginal setting); log J is never exponentiated.
 """
@@ -35,19 +34,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant_emulator.noise import NoiseStream
-from plant_emulator.params import CP_STAR, P_J, PlantParams
+from plant_emulator.params import P_J, PlantParams, p_star_w
 
 REWARDS = ("paper", "energy")
 Q_PAPER = 1.0e5
 Q_ENERGY = 2.0e3
 # sum over control ticks of (P_star - P_aero)^2 * dt_ctrl [W^2 s], if the simulator provides it
 DEFICIT_METRIC = "power_deficit_sq_W2s"
-
-
-def p_star_w(u_m_s: np.ndarray | float, plant: PlantParams | None = None) -> np.ndarray:
-    """Ideal power rho C_p* r_r l_b U^3 [W] (the paper's wind input)."""
-    p = plant or PlantParams()
-    return p.rho_kg_m3 * CP_STAR * p.r_r_m * p.l_b_m * np.asarray(u_m_s, dtype=float) ** 3
 
 
 @dataclass
@@ -70,18 +63,6 @@ class RewardSettings:
         return Q_PAPER if self.reward == "paper" else Q_ENERGY
 
 
-def log_j_from_trace(u_w: np.ndarray, p_aero: np.ndarray, p_elec: np.ndarray,
-                     settings: RewardSettings, p_norm: float, plant: PlantParams) -> float:
-    """log J of one recorded rollout (per-tick columns u_w_m_s, p_aero_w, p_elec_w)."""
-    q = settings.q_value
-    if settings.reward == "paper":
-        s = (p_star_w(u_w, plant) - p_aero) / p_norm
-        r = -q * s * s
-    else:
-        r = q * p_elec / p_norm
-    return float(r.mean() if settings.aggregate == "mean" else r.sum())
-
-
 class RolloutTarget:
     """theta, rng -> log J-hat over one or more training winds (the learner's only view of the plant).
 
@@ -98,8 +79,7 @@ class RolloutTarget:
             a window cut from a log.
 
     With several winds, log J-hat is the mean of the per-wind log J (the sum with aggregate="sum").
-    ``n_rollouts`` counts calls (one call = one rollout per wind); ``last_metrics`` holds the
-    metrics of each wind's latest rollout; ``ke_start_J`` the rotor's kinetic energy at the start
+    ``last_metrics`` holds the metrics of each wind's latest rollout; ``ke_start_J`` the rotor's kinetic energy at the start
     of each wind's rollout [J].
     """
 
@@ -125,9 +105,7 @@ class RolloutTarget:
         self.scenarios = [Scenario(w, duration_s, p, seed=0) for w, p in zip(self.winds, plants)]
         self.ke_start_J = [0.5 * sc.p[P_J] * sc.plant.omega0_rad_s ** 2 for sc in self.scenarios]
         self.p_norm = float(p_star_w(10.0, self.plant))
-        self.n_rollouts = 0
         self.last_metrics: list[dict] = []
-        self._deficit_metric = False   # set on the first rollout if the simulator reports it
 
     def _scenario(self, base, seed: int):
         if seed == base.seed:
@@ -151,29 +129,16 @@ class RolloutTarget:
         q = self.settings.q_value
         for base, seed, ke0 in zip(self.scenarios, seeds, self.ke_start_J):
             sc = self._scenario(base, int(seed))
-            n = sc.n_ticks
+            m = sc.run(policy).metrics
+            self.last_metrics.append(m)
             if self.settings.reward == "energy":
-                m = sc.run(policy).metrics
-                self.last_metrics.append(m)
                 energy = m["energy_elec_J"]
                 if self.settings.count_ke:
                     energy += m["ke_end_J"] - ke0
                 mean_r = q * energy / (self.duration_s * self.p_norm)
-                out.append(mean_r if self.settings.aggregate == "mean" else mean_r * n)
-                continue
-            res = sc.run(policy, record=not self._deficit_metric)
-            self.last_metrics.append(res.metrics)
-            if DEFICIT_METRIC in res.metrics:
-                self._deficit_metric = True
-                m = res.metrics
-                mean_s2 = m[DEFICIT_METRIC] / (self.duration_s * self.p_norm**2)
-                mean_r = -q * mean_s2
-                out.append(mean_r if self.settings.aggregate == "mean" else mean_r * n)
-                continue
-            out.append(log_j_from_trace(res.column("u_w_m_s"), res.column("p_aero_w"),
-                                        res.column("p_elec_w"), self.settings, self.p_norm,
-                                        self.plant))
-        self.n_rollouts += 1
+            else:
+                mean_r = -q * m[DEFICIT_METRIC] / (self.duration_s * self.p_norm**2)
+            out.append(mean_r if self.settings.aggregate == "mean" else mean_r * sc.n_ticks)
         return out
 
     def __call__(self, theta: np.ndarray, rng: np.random.Generator) -> float:

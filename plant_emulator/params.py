@@ -169,6 +169,12 @@ LAMBDA_STAR, CP_STAR = _cp_optimum()
  P_WTRIP, P_WRESET, P_VTRIP, P_CPAMP, P_TSR, P_CPSTAR, P_SIZE) = range(20)
 
 
+def p_star_w(u_m_s: np.ndarray | float, plant: PlantParams | None = None) -> np.ndarray:
+    """Ideal power P* = rho C_p* r_r l_b U^3 [W] of wind speed U [m/s] (nominal plant by default)."""
+    p = plant or PlantParams()
+    return p.rho_kg_m3 * CP_STAR * p.r_r_m * p.l_b_m * np.asarray(u_m_s, dtype=float) ** 3
+
+
 def kw2_gain(p: PlantParams | None = None) -> float:
     """Optimal-torque gain K = rho r^4 l_b C_p* / lambda*^3 of the NOMINAL model [N m s^2/rad^2]."""
     p = p or PlantParams()

@@ -70,7 +70,7 @@ def plot_logs(logs: dict[str, list[str]], wind: str, path: Path) -> Path:
     import numpy as np
 
     from bench.mcap_reader import read_decoded
-    from plant_emulator.params import CP_STAR, LAMBDA_STAR, PlantParams
+    from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w
 
     plant = PlantParams()
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
@@ -83,7 +83,7 @@ def plot_logs(logs: dict[str, list[str]], wind: str, path: Path) -> Path:
             raw = np.array([m["U_w"] for m in a])
             box = np.ones(100)
             u = np.convolve(raw, box, mode="same") / np.convolve(np.ones_like(raw), box, mode="same")
-            axes[0].plot(ta, plant.rho_kg_m3 * CP_STAR * plant.r_r_m * plant.l_b_m * u**3, "k--",
+            axes[0].plot(ta, p_star_w(u, plant), "k--",
                          lw=0.8, label="P* of measured U_w (1 s mean)")
             axes[1].plot(ta, LAMBDA_STAR * u / plant.r_r_m, "k--", lw=0.8, label="omega*")
         p_el = np.array([m["I_L"] * m["V_L"] for m in b])
