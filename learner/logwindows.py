@@ -47,13 +47,15 @@ from pathlib import Path
 import numpy as np
 
 from plant_emulator.errors import SpecError
+from plant_emulator.kernels import F_OVERSPEED, F_OVERVOLTAGE
+from plant_emulator.params import PlantParams
 from plant_emulator.wind import FileWind
 
-DT_TICK_S = 0.01                 # one control tick of simulated time [s]
+DT_TICK_S = PlantParams().dt_control_s  # one control tick of simulated time [s]
 TICK_WRAP = 1 << 16              # MeasA/B_Tick16 wrap
 WELCH_SEGMENT = 512              # samples per Welch segment (5.12 s at 10 ms)
 SMOOTHING = ("spectral", "wiener", "none")
-LATCHING_FAULTS = 0x3            # overspeed | overvoltage (bit 2, command timeout, is not latched)
+LATCHING_FAULTS = F_OVERSPEED | F_OVERVOLTAGE  # latched (F_CMD_TIMEOUT is not)
 
 
 def denoise_wind(u_meas: np.ndarray, dt_s: float, noise_sd: float, quantum: float,

@@ -52,7 +52,8 @@ from learner.logwindows import (
     DT_TICK_S, LoggedRun, RunWindows, Window, cut_windows, group_logs, read_run,
 )
 from learner.train import (
-    NORMALISATION, SELECT_SEEDS, check_training_winds, save_chains, select_chain,
+    NORMALISATION, SELECT_SEEDS, check_mh_settings, check_training_winds, save_chains,
+    select_chain,
 )
 from plant_emulator.errors import SpecError
 
@@ -98,12 +99,7 @@ class RelearnConfig:
 
 
 def _check(cfg: RelearnConfig) -> None:
-    if cfg.iterations < 50:
-        raise SpecError("--iterations must be >= 50 (the point estimate is the last-50 mean)")
-    if cfg.chains < 1:
-        raise SpecError("--chains must be >= 1")
-    if not cfg.step > 0:
-        raise SpecError("--step must be > 0")
+    check_mh_settings(cfg.iterations, cfg.chains, cfg.step)
     if cfg.q is not None and not cfg.q > 0:
         raise SpecError("--q must be > 0")
     if not (np.isfinite(cfg.window_s) and cfg.window_s >= MIN_WINDOW_S):

@@ -54,6 +54,19 @@ def expand_to_rich(theta: np.ndarray) -> np.ndarray:
     return np.concatenate((theta[:6], np.repeat(theta[6:12], 6)))
 
 
+def check_mh_settings(iterations: int | None, chains: int, step: float | None) -> None:
+    """SpecError for MH settings a chain cannot run with (None: the stage's default)."""
+    from plant_emulator.errors import SpecError
+
+    if iterations is not None and iterations < POINT_ESTIMATE_LAST:
+        raise SpecError(f"--iterations must be >= {POINT_ESTIMATE_LAST} (the point estimate is "
+                        f"the last-{POINT_ESTIMATE_LAST} mean)")
+    if chains < 1:
+        raise SpecError("--chains must be >= 1")
+    if step is not None and not step > 0:
+        raise SpecError("--step must be > 0")
+
+
 def check_training_winds(winds: list[str]) -> None:
     """SpecError if any random wind (Dryden, Kaimal; a missing seed is seed 0) has a seed
     reserved for evaluation (< TRAINING_SEED_MIN); bad specs raise parse_wind's SpecError."""

@@ -56,15 +56,10 @@ def run(args) -> int:
     from pathlib import Path
 
     from controller.policies import DATA_DIR, load_theta
-    from learner.train import StageConfig, theta_s0, train_stage
+    from learner.train import StageConfig, check_mh_settings, theta_s0, train_stage
     from plant_emulator.errors import SpecError
 
-    if args.iterations is not None and args.iterations < 50:
-        raise SpecError("--iterations must be >= 50 (the point estimate is the last-50 mean)")
-    if args.chains < 1:
-        raise SpecError("--chains must be >= 1")
-    if args.step is not None and not args.step > 0:
-        raise SpecError("--step must be > 0")
+    check_mh_settings(args.iterations, args.chains, args.step)
     out = Path(args.out)
     stages = [1, 2, 3] if args.stage == "all" else [int(args.stage)]
     command = "bench train " + _argv_of(args)
