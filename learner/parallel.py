@@ -52,8 +52,10 @@ def run_chains(make_target: Callable[[], Callable], theta0: np.ndarray, n_iter: 
     _JOB = (make_target, np.asarray(theta0, dtype=float), n_iter, seed, tag, kwargs)
     _COUNTS = mp.get_context("fork").Array("l", n_chains, lock=False)
     if processes > 1:
-        # compile / load the numba kernels once here so the forked workers inherit them
-        make_target().evaluate(np.asarray(theta0, dtype=float), [0] * 64)
+        # compile / load the numba kernels once here so the forked workers inherit them: one
+        # rollout does it (it ran one per training wind, e.g. every window of a relearn)
+        target = make_target()
+        target.scenarios[0].run(target.policy_factory(np.asarray(theta0, dtype=float)))
     bar = None
     if progress:
         from tqdm import tqdm

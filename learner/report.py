@@ -87,7 +87,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
     """Run the protocol and write report.md, results.json and the PNGs into ``out``.
 
     The keyword-only overrides (shorter winds, fewer seeds) exist for the tests."""
-    from controller.policies import DATA_DIR, shipped_theta_path
+    from controller.policies import DATA_DIR
 
     t_start = time.perf_counter()
     out = Path(out)
@@ -98,9 +98,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
         from plant_emulator.errors import SpecError
 
         raise SpecError(f"no theta_S2.json in {theta_dir} (run `bench train --stage all` first)")
-    shipped = "S3" if "S3" in thetas else "S2"
-    if theta_dir == DATA_DIR:
-        shipped = shipped_theta_path().stem.replace("theta_", "")
+    shipped = "S3" if "S3" in thetas else "S2"  # for DATA_DIR what shipped_theta_path() picks
     thetas["rlmcmc"] = thetas[shipped]
     try:
         import controller.oracle  # noqa: F401
@@ -131,8 +129,8 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
     cases, keys = [], []
     for s in seeds:
         for c in ctrls:
-            if c == "oracle" and s not in oracle_seeds:
-                continue
+            if (c == "oracle" and s not in oracle_seeds) or c == shipped:
+                continue  # the shipped stage is rlmcmc's theta: its rows are copied below
             cases.append(Case(f"dryden:seed={s}", dur, _ctrl(c, thetas), seed_noise,
                               record=(s == seeds[0] and c in ("rlmcmc", "mppt1", "kw2", "oracle"))))
             keys.append((s, c))
@@ -143,6 +141,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
         if "trace" in m:
             traces[c] = m.pop("trace")
         table.setdefault(c, {})[s] = m
+    table[shipped] = {s: dict(m) for s, m in table["rlmcmc"].items()}
     results["dryden_seeds"] = {c: {str(s): m for s, m in v.items()} for c, v in table.items()}
     _plot_dryden(out / "dryden_seed1.png", traces)
 
