@@ -11,7 +11,8 @@ Run
     ``rlmcmc``, sensor noise on, noise seed 1, the bus of bench/bus.py (``virtual`` with thread
     nodes here; SocketCAN or a real adapter with node processes). ``wall_s`` is the bus run's wall
     time [s], ``wall_total_s`` the whole command's. The offline reference (``Scenario.run``, no
-    faults) runs first and is dropped before the bus run, so only one copy of the wind is alive.
+    faults) runs first, on the same Scenario the thread nodes then use: the wind is sampled once
+    and one copy of it is alive (node processes each sample their own).
 
 Resources
     Sampled in simulated time by the tick hook, every ``min(60 s, run / 100)`` simulated and at the
@@ -396,10 +397,10 @@ def soak(hours: float, bus, wind: str = "dryden:seed=1", controller: str = "rlmc
     n_ticks = scenario.n_ticks
     plan = fault_plan(faults, n_ticks, dt)
     offline = scenario.run(controller).metrics
-    del scenario  # one copy of the wind at a time
     monitor = TickMonitor(n_ticks, dt, threads, progress)
-    try:
-        result = run_bench(spec, bus, faults=plan, nodes=nodes, tick_hook=monitor)
+    try:  # thread nodes reuse the scenario: the wind is sampled once
+        result = run_bench(spec, bus, faults=plan, nodes=nodes, tick_hook=monitor,
+                           scenario=scenario)
     finally:
         monitor.close()
     growth = resource_growth(monitor.samples, int(math.ceil(baseline_s(spec.duration_s) / dt)))

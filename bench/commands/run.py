@@ -162,7 +162,6 @@ class Injector:
 
     @staticmethod
     def make(bus, faults: list[Fault], supervisor):
-        from bench.codec import database
         from bench.node import Node
 
         import can
@@ -180,8 +179,8 @@ class Injector:
                 self.last_meas: can.Message | None = None
                 self.injected: Counter[str] = Counter()
                 self.rng = random.Random(1)
-                self.cmd_id = database().get_message_by_name("CtrlCommand").frame_id
-                self.meas_id = database().get_message_by_name("PlantMeasA").frame_id
+                self.cmd_id = self.encoder.frame_id("CtrlCommand")
+                self.meas_id = self.encoder.frame_id("PlantMeasA")
 
             def kernel_filters(self):
                 return None  # on_raw copies commands and measurements: hear every frame
@@ -293,10 +292,10 @@ class _ThreadSupervisor:
     """
 
     def __init__(self, spec: BenchSpec, bus, log: str | None, metadata: dict,
-                 tick_hook: Callable[[int], None] | None = None):
+                 tick_hook: Callable[[int], None] | None = None, scenario=None):
         self.spec, self.bus = spec, bus
         self.tick_hook = tick_hook
-        self.scenario = spec.scenario()
+        self.scenario = scenario or spec.scenario()
         self.policy = self.scenario.bind(spec.controller)
         self.log, self.metadata = log, metadata
         # every node started, with an event set once its report is stored: waited on instead of
@@ -435,7 +434,8 @@ class _ProcessSupervisor:
     """Plant, controller and recorder as separate OS processes (SocketCAN or a real adapter)."""
 
     def __init__(self, spec: BenchSpec, bus, log: str | None, metadata: dict,
-                 tick_hook: Callable[[int], None] | None = None):
+                 tick_hook: Callable[[int], None] | None = None, scenario=None):
+        """``scenario`` is not used: each node process builds its own from ``spec``."""
         import dataclasses
         import json
 
@@ -448,12 +448,12 @@ class _ProcessSupervisor:
         self.procs: list[tuple[str, object]] = []
         self._lock = threading.Lock()
 
-    def _spawn(self, role: str, start_timeout_s: float = 600.0):
-        import os
+    def _spawn(self, role: str):
         import subprocess
+        from pathlib import Path
 
         env = dict(os.environ)
-        root = str(__import__("pathlib").Path(__file__).resolve().parents[2])
+        root = str(Path(__file__).resolve().parents[2])
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         proc = subprocess.Popen([sys.executable, "-m", "bench.commands.run", "--node", role],
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env,
@@ -553,8 +553,12 @@ class _ProcessSupervisor:
 # ---- the run -----------------------------------------------------------------------------------
 
 def run_bench(spec: BenchSpec, bus, faults: list[Fault] | None = None, log: str | None = None,
-              nodes: str = "auto", tick_hook: Callable[[int], None] | None = None) -> dict:
+              nodes: str = "auto", tick_hook: Callable[[int], None] | None = None,
+              scenario=None) -> dict:
     """One bus run; returns the --json object (metrics of `bench simulate` + bus figures).
+
+    ``scenario``: ``spec.scenario()`` when the caller has built it already (thread nodes use it
+    instead of sampling the wind again).
 
     ``tick_hook(k)`` is called at the start of every plant tick k (10 ms simulated): inside the
     plant node with threads, from a PlantStatus listener in this process with processes.
@@ -568,7 +572,7 @@ def run_bench(spec: BenchSpec, bus, faults: list[Fault] | None = None, log: str 
                 "mode": spec.mode, "bus": bus.describe()}
     sup_cls = _ThreadSupervisor if threads else _ProcessSupervisor
     t0 = time.perf_counter()
-    sup = sup_cls(spec, bus, log, metadata, tick_hook)
+    sup = sup_cls(spec, bus, log, metadata, tick_hook, scenario)
     plant_rep, others, interrupted = sup.run(list(faults or ()))
     wall_total = time.perf_counter() - t0
     if "metrics" not in plant_rep:
@@ -627,13 +631,13 @@ def run(args: argparse.Namespace) -> int:
     spec = BenchSpec(args.wind, args.controller, args.duration, args.plant, args.noise, args.seed,
                      args.mode, lockstep_timeout_s=args.lockstep_timeout)
     parse_controller(args.controller)  # bad specs: one line, exit 2, before any node starts
-    spec.scenario()
+    scenario = spec.scenario()
     threads = bus.node_threads(args.nodes)
     if bus.notice:
         sys.stderr.write(bus.notice + "\n")
     elif threads:
         sys.stderr.write(f"bench run: nodes run as threads of this process on {bus.describe()}\n")
-    result = run_bench(spec, bus, log=args.log, nodes=args.nodes)
+    result = run_bench(spec, bus, log=args.log, nodes=args.nodes, scenario=scenario)
     if not args.json:
         result = {k: v for k, v in result.items() if k != "nodes"}
     print_metrics(result, args.json)
