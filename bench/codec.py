@@ -64,6 +64,12 @@ def database(path: str | Path = DBC_PATH) -> cantools.database.can.Database:
     return cantools.database.load_file(str(path), strict=True)
 
 
+def signal_range(message: str, signal: str) -> tuple[float, float]:
+    """The DBC's [minimum, maximum] of one signal, in its physical unit."""
+    s = database().get_message_by_name(message).get_signal_by_name(signal)
+    return float(s.minimum), float(s.maximum)
+
+
 def cycle_time_s(name: str) -> float | None:
     ms = database().get_message_by_name(name).cycle_time
     return ms / 1000.0 if ms else None

@@ -29,7 +29,7 @@ import numpy as np
 from bench.bus import BusConfig
 from bench.codec import (
     H_EST_SATURATED, H_HOLDING, H_MEAS_STALE, H_PARAM_LOADING, H_PARAM_REJECTED, MODE_DONE,
-    ParamAssembler, database,
+    ParamAssembler, signal_range,
 )
 from bench.node import Node
 from controller.policies import rbf_policy
@@ -63,8 +63,7 @@ class ControllerNode(Node):
         self.param_rejected = False
         self.params_applied = 0
         self.health = 0
-        s = database().get_message_by_name("CtrlStatus").get_signal_by_name("dU_w_dt")
-        self._rate_lim = (float(s.minimum), float(s.maximum))
+        self._rate_lim = signal_range("CtrlStatus", "dU_w_dt")
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -108,7 +107,7 @@ class ControllerNode(Node):
             self.health &= ~(H_MEAS_STALE | H_HOLDING)
             self.steps += 1
             self.send("CtrlCommand", {"I_L_ref": i_ref, "TickEcho": tick})
-            if self.steps % self.status_every == 1 or self.status_every == 1:
+            if (self.steps - 1) % self.status_every == 0:  # steps 1, 1 + n, 1 + 2n ...
                 self._send_status()
 
     def _apply_pending_block(self) -> None:

@@ -39,7 +39,8 @@ import numpy as np
 
 from bench.bus import BusConfig
 from bench.codec import (
-    MODE_CONTROLLER, MODE_DONE, MODE_INIT, MODE_PROTECTION, MODE_SAFE_LAW, MODE_STOPPED, database,
+    MODE_CONTROLLER, MODE_DONE, MODE_INIT, MODE_PROTECTION, MODE_SAFE_LAW, MODE_STOPPED,
+    signal_range,
 )
 from bench.node import Node, wait_until
 from plant_emulator.kernels import F_CMD_TIMEOUT
@@ -59,11 +60,6 @@ def safe_current_a(omega_meas_rad_s: float, params: PlantParams) -> float:
     w = omega_meas_rad_s
     i = (_SAFE_K * w * w - _SAFE_B * w) / _SAFE_KT
     return min(max(i, 0.0), params.i_max_a)
-
-
-def _limits(msg_name: str, signal: str) -> tuple[float, float]:
-    s = database().get_message_by_name(msg_name).get_signal_by_name(signal)
-    return float(s.minimum), float(s.maximum)
 
 
 class PlantNode(Node):
@@ -112,7 +108,7 @@ class PlantNode(Node):
         self.run_wall_s = 0.0
         self.safe = False
         self.controller_status: dict | None = None
-        self._lim = {sig: _limits(msg, sig) for msg, sig in (
+        self._lim = {sig: signal_range(msg, sig) for msg, sig in (
             ("PlantMeasA", "U_w"), ("PlantMeasA", "Omega_r"), ("PlantMeasB", "I_L"),
             ("PlantMeasB", "V_L"))}
         self._timing = 1 if mode == "lockstep" else 0
