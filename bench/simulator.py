@@ -48,7 +48,8 @@ def rollout_kernel(p, wind, spc, dt, n_ticks, noise_sd, draws, quant, i_quant, k
     deficit = 0.0
     for k in range(n_ticks):
         u = wind[k * spc]
-        d = k_star * u * u * u - aero_torque(state[S_OMEGA], u, p) * state[S_OMEGA]
+        p_aero = aero_torque(state[S_OMEGA], u, p) * state[S_OMEGA]
+        d = k_star * u * u * u - p_aero
         deficit += d * d * dt_ctrl
         measure(state, u, noise_sd, draws[k], quant, p, z)
         estimator_step(ex, ef, gains, n_gain, k, z, est)
@@ -64,7 +65,7 @@ def rollout_kernel(p, wind, spc, dt, n_ticks, noise_sd, draws, quant, i_quant, k
             trace[k, 3] = i
             trace[k, 4] = v
             trace[k, 5] = i_ref
-            trace[k, 6] = aero_torque(omega, u, p) * omega
+            trace[k, 6] = p_aero
             trace[k, 7] = v * i
             trace[k, 8] = z[0]
             trace[k, 9] = z[1]
