@@ -28,6 +28,11 @@ def positive_number(unit: str):
 positive_seconds = positive_number("s")
 
 
+def after_dashes(argv: list[str]) -> list[str]:
+    """An argparse REMAINDER without the ``--`` that separates it from the verb's options."""
+    return argv[1:] if argv[:1] == ["--"] else argv
+
+
 def add_scenario_args(parser: argparse.ArgumentParser, duration_default: float | None) -> None:
     """--wind, --controller, --duration, --plant, --noise, --seed, --json."""
     parser.add_argument("--wind", required=True, metavar="SPEC",

@@ -17,6 +17,7 @@ import sys
 from collections.abc import Sequence
 
 from bench import guest
+from bench.commands.common import after_dashes
 
 VCAN_TESTS = "tests/vcan"
 GUEST_SUGGESTION = ("run SocketCAN work in a qemu guest instead: bench vm -- COMMAND "
@@ -101,7 +102,7 @@ def _pytest(args: Sequence[str]) -> list[str]:
 
 def test(args: argparse.Namespace) -> int:
     """`bench vcan test`: pytest's exit status, wherever the tests could run."""
-    extra = args.pytest_args[1:] if args.pytest_args[:1] == ["--"] else args.pytest_args
+    extra = after_dashes(args.pytest_args)
     problem = guest.socketcan_problem("vcan0")
     if problem is None:
         return subprocess.run(_pytest(extra), cwd=guest.REPO).returncode

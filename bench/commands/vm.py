@@ -12,7 +12,7 @@ import argparse
 from pathlib import Path
 
 from bench import guest
-from bench.commands.common import positive_seconds
+from bench.commands.common import after_dashes, positive_seconds
 from plant_emulator.errors import SpecError
 
 EXAMPLE = "bench vm -- .venv/bin/python -m pytest -m vcan tests/vcan -q"
@@ -43,7 +43,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Check the arguments, then boot the guest."""
-    command = args.command[1:] if args.command[:1] == ["--"] else args.command
+    command = after_dashes(args.command)
     if not command:
         raise SpecError(f"give the command to run after --, e.g. {EXAMPLE}")
     if args.mem < 256:
