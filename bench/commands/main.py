@@ -109,7 +109,6 @@ def run(args: argparse.Namespace) -> int:
 
     from bench.bus import resolve_bus
     from bench.commands.run import BenchSpec, run_bench
-    from bench.simulator import Scenario
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -119,14 +118,12 @@ def run(args: argparse.Namespace) -> int:
     on_bus = [learned_controller(), "mppt1"]
     rows: dict[str, dict] = {}
     logs: dict[str, list[str]] = {}
-    scenario = Scenario(args.wind, args.duration, BenchSpec(args.wind, "kw2", args.duration,
-                                                            seed=args.seed).plant_params(),
-                        seed=args.seed)
+    scenario = BenchSpec(args.wind, "kw2", args.duration, seed=args.seed).scenario()
     steps = [(c, "bus") for c in on_bus] + [("kw2", "offline"), ("oracle", "offline")]
     for controller, where in tqdm(steps, desc="runs", unit="run", file=sys.stderr):
         if where == "bus":
             spec = BenchSpec(args.wind, controller, args.duration, seed=args.seed)
-            m = run_bench(spec, bus, log=str(out / f"{controller}.mcap"))
+            m = run_bench(spec, bus, log=str(out / f"{controller}.mcap"), scenario=scenario)
             offline = scenario.run(controller).metrics
             m["offline_energy_elec_rel_diff"] = (m["energy_elec_J"] / offline["energy_elec_J"] - 1)
             logs[controller] = m["log"]

@@ -115,7 +115,7 @@ def make_recorder_node(bus, path: str, metadata: dict):
     """A Node around bench/recorder.py's McapRecorder (every raw frame + decoded channels)."""
     from bench.codec import database
     from bench.node import Node
-    from bench.recorder import McapRecorder
+    from bench.recorder import McapRecorder, RecorderListener
 
     class RecorderNode(Node):
         role = "recorder"
@@ -123,14 +123,11 @@ def make_recorder_node(bus, path: str, metadata: dict):
         def __init__(self):
             super().__init__(bus)
             self.recorder = McapRecorder(path, database(), metadata, flush_seconds=1.0)
-            self.write_errors = 0
+            self.listener = RecorderListener(self.recorder)  # a full disk never stops the bench
 
         def on_message_received(self, msg):  # records everything; validates nothing
             self.decoder.received += 1
-            try:
-                self.recorder.write(msg)
-            except Exception:  # noqa: BLE001 - a full disk must not stop the bench
-                self.write_errors += 1
+            self.listener.on_message_received(msg)
 
         def close(self, drain_s: float = 1.0):
             """Record what is still queued on the socket (a recorder that fell behind), for at
@@ -150,7 +147,7 @@ def make_recorder_node(bus, path: str, metadata: dict):
         def result(self):
             return {"files": [str(f) for f in self.recorder.files],
                     "recorder_stats": self.recorder.stats.as_dict(),
-                    "write_errors": self.write_errors}
+                    "write_errors": self.recorder.stats.write_errors}
 
     return RecorderNode()
 
