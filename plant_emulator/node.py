@@ -95,7 +95,7 @@ class PlantNode(Node):
         self.latencies = DurationHistogram()  # publication of z_k -> reception of its command
         self.wake_late = DurationHistogram()  # realtime: how late the plant itself woke per period
         self.command_timeouts = 0
-        self.timeout_spans: list[list[int]] = []  # lockstep: [first tick, n] of consecutive timeouts
+        self.timeout_spans: list[list[int]] = []  # [first tick, n] of consecutive timed-out ticks
         self.deadline_misses = 0
         self.commands_applied = 0
         self.applied_ticks = 0     # ticks stepped with a command answering that very tick
@@ -234,39 +234,51 @@ class PlantNode(Node):
         if i_ref is not None:
             self._i_ref = i_ref
             self.latencies.add(time.perf_counter() - self._t_pub_k)
-            self.commands_applied += 1
-            self.applied_ticks += 1
-            self.last_command_tick = k
-            self._missed = 0
-            self._leave_safe()
+            self._applied(k, k)
             self._probe = False
         else:
-            self.command_timeouts += 1
-            spans = self.timeout_spans
-            if spans and spans[-1][0] + spans[-1][1] == k:
-                spans[-1][1] += 1
-            else:
-                spans.append([k, 1])
-            self._missed += 1
-            if self._missed >= SAFE_AFTER_TICKS:
-                self._enter_safe(k)
+            self._timed_out(k)
             self._probe = self._alive  # the controller is back: wait a full timeout next tick
-        i = self._i_ref
-        if self.safe:
-            i = safe_current_a(self._z[1], self.plant.params)
-            self.safe_law_ticks += 1
-        self._z = self.plant.step(i)
+        self._z = self._step(self._i_ref, self._z)
         if not self.plant.done and not self.stopping.is_set():
             self._begin_tick()
         else:
             self._event.set()
+
+    def _applied(self, echo: int, k: int) -> None:
+        """A valid command answering tick ``echo`` is applied at tick k (both modes)."""
+        self.commands_applied += 1
+        if echo == k:
+            self.applied_ticks += 1
+        self.last_command_tick = echo
+        self._missed = 0
+        self._leave_safe()
+
+    def _timed_out(self, k: int) -> None:
+        """Tick k steps without a command (both modes); the 10th in a row enters the safe law."""
+        self.command_timeouts += 1
+        spans = self.timeout_spans
+        if spans and spans[-1][0] + spans[-1][1] == k:
+            spans[-1][1] += 1
+        else:
+            spans.append([k, 1])
+        self._missed += 1
+        if self._missed >= SAFE_AFTER_TICKS:
+            self._enter_safe(k)
+
+    def _step(self, i_ref: float, z: np.ndarray) -> np.ndarray:
+        """One period with i_ref, or in the safe law with its current from the published z."""
+        if self.safe:
+            i_ref = safe_current_a(z[1], self.plant.params)
+            self.safe_law_ticks += 1
+        return self.plant.step(i_ref)
 
     def _run_realtime(self) -> None:
         plant = self.plant
         period = self.period_s
         z = plant.measure()
         i_ref = 0.0
-        missed = 0
+        self._missed = 0
         t0 = time.perf_counter() + 0.005
         wait_until(t0)
         while not plant.done and not self.stopping.is_set():
@@ -290,23 +302,12 @@ class PlantNode(Node):
                 self.deadline_misses += 1
             if pending is not None:
                 self._last_echo, i_ref = pending
-                self.commands_applied += 1
-                if pending[0] == k:
-                    self.applied_ticks += 1
-                self.last_command_tick = pending[0]
-                missed = 0
-                self._leave_safe()
+                self._applied(pending[0], k)
             elif alive and not self.safe:
-                missed = 0  # repeats of the last command: the controller is there, holding
+                self._missed = 0  # repeats of the last command: the controller is there, holding
             else:
-                self.command_timeouts += 1
-                missed += 1
-                if missed >= SAFE_AFTER_TICKS:
-                    self._enter_safe(k)
-            if self.safe:
-                i_ref = safe_current_a(z[1], plant.params)
-                self.safe_law_ticks += 1
-            z = plant.step(i_ref)
+                self._timed_out(k)
+            z = self._step(i_ref, z)
 
     # ---- report --------------------------------------------------------------------------------
     def result(self) -> dict:
