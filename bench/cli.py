@@ -7,7 +7,7 @@ import importlib
 import sys
 
 from bench.commands import VERBS
-from plant_emulator.errors import SpecError
+from dbc.errors import SpecError
 
 
 class OneLineParser(argparse.ArgumentParser):

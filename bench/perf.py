@@ -15,7 +15,7 @@ ROLLOUT_S = 150.0
 
 
 def _scenario(duration_s: float):
-    from bench.simulator import Scenario
+    from learner.simulator import Scenario
     from plant_emulator.params import PlantParams
 
     return Scenario("step:10", duration_s, PlantParams(), seed=1)

@@ -1,40 +1,28 @@
-"""MCAP recorder: every CAN frame raw, plus one JSON channel per DBC message (../shared/spec/bus.md, Logs).
+"""The MCAP recorder: writes the log format of :mod:`dbc.mcap_format` (docs/bus.md, Logs).
 
-One file holds:
+:class:`McapRecorder` writes every frame raw and, when it passes the validation rule of
+:mod:`dbc.frames`, on its message's decoded channel; :class:`RecorderListener` feeds it from a
+python-can Notifier; :func:`record_bus` and ``python -m bench.recorder`` record a bus as a process
+of their own.
 
-- ``/can/raw``: every frame as received, JSON under the schema ``bench.CanFrame`` (id, is_extended,
-  dlc, data as base64 per Foxglove's convention, flags, bus channel, timestamp as {sec, nsec}).
-- ``/can/<MessageName>``: one channel per message of the DBC, the signals decoded by cantools as JSON
-  under a JSON schema generated from the DBC (types, units and comments as descriptions, min/max).
-  Only frames that decode cleanly *and* whose values lie within the DBC's min/max land here, i.e.
-  what a node would accept before its CRC and alive-counter checks; every other frame is raw only,
-  and counted (``RecorderStats``).
-- Metadata records ``bench`` (whatever the caller passes), ``recorder`` (settings, part number,
-  DBC digest, library versions) and, in a file finished normally, ``recorder.stats``; the DBC itself
-  as an attachment, so a log decodes without the source tree.
-
-log_time and publish_time are the frame's python-can timestamp (seconds, float) in integer ns.
 Files are chunked (a chunk ends at 1 MiB uncompressed or 1 s of log time, whichever comes first;
 zstd) and indexed. The file is written unbuffered, so whatever chunk the writer has finished is in
-the kernel at once: a recorder killed with SIGKILL leaves a file readable (bench.mcap_reader) up to
+the kernel at once: a recorder killed with SIGKILL leaves a file readable (dbc.mcap_reader) up to
 its last finished chunk, i.e. it loses at most about ``flush_seconds`` (1 s) of frames.
-
-Rotation: ``run.mcap`` -> ``run-001.mcap`` -> ``run-002.mcap`` ..., each a complete MCAP file with its
-own schemas, channels and metadata.
 """
 
 from __future__ import annotations
 
-import base64
+import argparse
 import hashlib
 import json
 import logging
-import math
-import re
+import signal
 import threading
 import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -44,226 +32,19 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType, Writer
 
 from bench import __version__
+from dbc.bus import refuse_interface
+from dbc.errors import SpecError
+from dbc.mcap_format import (
+    RAW_SCHEMA_NAME, TOPIC_PREFIX, TOPIC_RAW, DecodeFailure, FrameDecoder, message_schema,
+    raw_frame_schema, raw_record, rotated_path, timestamp_ns, topic_for,
+)
 
 logger = logging.getLogger(__name__)
 
-TOPIC_RAW = "/can/raw"
-TOPIC_PREFIX = "/can/"
-RAW_SCHEMA_NAME = "bench.CanFrame"
 MIB = 1024 * 1024
 _JSON = json.JSONEncoder(separators=(",", ":"), check_circular=False, allow_nan=False).encode
-
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE,
                 None: CompressionType.NONE, "": CompressionType.NONE}
-
-
-def topic_for(message_name: str) -> str:
-    """The MCAP topic of one DBC message's decoded channel."""
-    return TOPIC_PREFIX + message_name
-
-
-def rotated_path(path: str | Path, index: int) -> Path:
-    """File ``index`` of a rotated set: 0 -> run.mcap, 1 -> run-001.mcap, 2 -> run-002.mcap ..."""
-    path = Path(path)
-    if index == 0:
-        return path
-    return path.with_name(f"{path.stem}-{index:03d}{path.suffix}")
-
-
-def rotated_files(path: str | Path) -> list[Path]:
-    """The files of a rotated set that exist, in order (run.mcap, run-001.mcap, ...)."""
-    path = Path(path)
-    pattern = re.compile(re.escape(path.stem) + r"-(\d{3,})" + re.escape(path.suffix) + "$")
-    numbered = sorted(
-        (int(m.group(1)), p) for p in path.parent.glob(f"{path.stem}-*{path.suffix}")
-        if (m := pattern.match(p.name))
-    )
-    return ([path] if path.exists() else []) + [p for _, p in numbered]
-
-
-# --------------------------------------------------------------------------------------------------
-# JSON schemas generated from the DBC
-
-def _is_integral(x: float) -> bool:
-    return float(x).is_integer()
-
-
-def signal_json_type(signal: cantools.database.can.Signal) -> str | list[str]:
-    """JSON type of a decoded signal: string for choices (a raw value without a choice name stays an
-    integer), integer when raw, scale and offset are integers, number otherwise (null allowed for
-    IEEE floats, whose NaN/inf JSON cannot carry)."""
-    if signal.choices:
-        return ["string", "integer"]
-    if signal.is_float:
-        return ["number", "null"]
-    if _is_integral(signal.scale) and _is_integral(signal.offset):
-        return "integer"
-    return "number"
-
-
-def signal_schema(signal: cantools.database.can.Signal) -> dict[str, Any]:
-    """JSON schema of one signal: type, description (comment and unit), minimum/maximum, choices."""
-    prop: dict[str, Any] = {"type": signal_json_type(signal)}
-    description = (signal.comment or "").strip()
-    if signal.unit:
-        description = f"{description} [{signal.unit}]".strip()
-    if description:
-        prop["description"] = description
-    if signal.unit:
-        prop["unit"] = signal.unit  # annotation, ignored by validators; handy for plot axes
-    if signal.minimum is not None:
-        prop["minimum"] = signal.minimum
-    if signal.maximum is not None:
-        prop["maximum"] = signal.maximum
-    if signal.choices:
-        prop["choices"] = {str(int(k)): str(v) for k, v in signal.choices.items()}  # annotation
-    return prop
-
-
-def message_schema(message: cantools.database.can.Message) -> dict[str, Any]:
-    """JSON schema of one DBC message's decoded signals. Multiplexed signals are optional (cantools
-    decodes only those of the active multiplexer value); every other signal is required."""
-    kind = "extended" if message.is_extended_frame else "standard"
-    description = f"CAN {kind} frame 0x{message.frame_id:X}, {message.length} bytes"
-    if message.cycle_time:
-        description += f", every {message.cycle_time} ms"
-    if message.comment:
-        description = f"{message.comment.strip()} ({description})"
-    return {
-        "title": message.name,
-        "description": description,
-        "type": "object",
-        "properties": {s.name: signal_schema(s) for s in message.signals},
-        "required": [s.name for s in message.signals if not s.multiplexer_ids],
-        "additionalProperties": False,
-    }
-
-
-def raw_frame_schema() -> dict[str, Any]:
-    """JSON schema of the raw-frame channel."""
-    boolean = {"type": "boolean"}
-    return {
-        "title": RAW_SCHEMA_NAME,
-        "description": "One CAN frame as received by python-can",
-        "type": "object",
-        "properties": {
-            "timestamp": {
-                "type": "object",
-                "description": "receive time (python-can Message.timestamp)",
-                "properties": {"sec": {"type": "integer", "minimum": 0},
-                               "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
-                "required": ["sec", "nsec"],
-            },
-            "id": {"type": "integer", "minimum": 0, "maximum": 0x1FFFFFFF,
-                   "description": "arbitration id"},
-            "is_extended": boolean,
-            "dlc": {"type": "integer", "minimum": 0, "maximum": 64},
-            "data": {"type": "string", "contentEncoding": "base64", "description": "payload bytes"},
-            "is_error_frame": boolean,
-            "is_remote": boolean,
-            "is_fd": boolean,
-            "is_rx": boolean,
-            "channel": {"type": ["string", "null"], "description": "python-can bus channel"},
-        },
-        "required": ["timestamp", "id", "is_extended", "dlc", "data", "is_error_frame", "is_remote",
-                     "is_fd", "is_rx", "channel"],
-        "additionalProperties": False,
-    }
-
-
-# --------------------------------------------------------------------------------------------------
-# frames -> JSON records
-
-def timestamp_ns(msg: can.Message) -> int:
-    """python-can's float seconds as integer ns (MCAP times are uint64, so never below 0)."""
-    return max(0, round(msg.timestamp * 1e9))
-
-
-def raw_record(msg: can.Message, log_time_ns: int | None = None) -> dict[str, Any]:
-    """The raw-channel JSON object of one frame."""
-    ns = timestamp_ns(msg) if log_time_ns is None else log_time_ns
-    return {
-        "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
-        "id": msg.arbitration_id,
-        "is_extended": bool(msg.is_extended_id),
-        "dlc": msg.dlc,
-        "data": base64.b64encode(bytes(msg.data)).decode("ascii"),
-        "is_error_frame": bool(msg.is_error_frame),
-        "is_remote": bool(msg.is_remote_frame),
-        "is_fd": bool(msg.is_fd),
-        "is_rx": bool(msg.is_rx),
-        "channel": None if msg.channel is None else str(msg.channel),
-    }
-
-
-class DecodeFailure(Exception):
-    """A frame of a known ID that does not give a decoded record; ``reason`` is a short key."""
-
-    def __init__(self, reason: str, detail: str = ""):
-        super().__init__(f"{reason}: {detail}" if detail else reason)
-        self.reason = reason
-
-
-class FrameDecoder:
-    """Decodes frames through a cantools database into JSON-ready dicts, strictly: the payload must
-    be exactly the message's length, and every value must lie within the DBC's min/max."""
-
-    def __init__(self, db: cantools.database.Database):
-        self.db = db
-        self._by_id = {(m.frame_id, bool(m.is_extended_frame)): m for m in db.messages}
-        self._plans = {m.name: self._plan(m) for m in db.messages}
-
-    @staticmethod
-    def _plan(message: cantools.database.can.Message):
-        """Per signal: name, JSON type, min, max, and the rounding slack of the range check
-        (a scaled integer raw value such as 6000 * 0.01 may miss a decimal bound by an ulp)."""
-        plan = []
-        for s in message.signals:
-            slack = 0.0 if s.is_float else abs(s.scale) * 1e-6
-            plan.append((s.name, signal_json_type(s), s.minimum, s.maximum, slack))
-        return plan
-
-    def message_for(self, msg: can.Message) -> cantools.database.can.Message | None:
-        return self._by_id.get((msg.arbitration_id, bool(msg.is_extended_id)))
-
-    def decode(self, message: cantools.database.can.Message, data: bytes) -> dict[str, Any]:
-        if len(data) != message.length:
-            raise DecodeFailure("dlc", f"{message.name}: {len(data)} bytes, DBC says {message.length}")
-        try:
-            values = message.decode(data, decode_choices=True, scaling=True,
-                                    allow_truncated=False, allow_excess=False)
-        except Exception as exc:  # cantools raises DecodeError, ValueError, KeyError, ...
-            raise DecodeFailure("decode", f"{message.name}: {exc}") from exc
-        out: dict[str, Any] = {}
-        for name, kind, lo, hi, slack in self._plans[message.name]:
-            if name not in values:
-                continue  # a multiplexed signal of another multiplexer value
-            v = values[name]
-            if isinstance(v, cantools.database.namedsignalvalue.NamedSignalValue):
-                number, shown = v.value, str(v.name)
-            else:
-                number = v
-                if kind == ["number", "null"]:
-                    shown = float(v) if math.isfinite(v) else None
-                elif kind == "integer" or kind == ["string", "integer"]:
-                    shown = int(v)
-                else:
-                    shown = float(v)
-            if lo is not None or hi is not None:
-                if not math.isfinite(number) or (lo is not None and number < lo - slack) or (
-                        hi is not None and number > hi + slack):
-                    raise DecodeFailure("out_of_range", f"{message.name}.{name} = {number}")
-                if not isinstance(shown, str):  # within the slack: onto the bound, so the
-                    if lo is not None and shown < lo:  # schema's minimum/maximum hold exactly
-                        shown = type(shown)(lo)
-                    elif hi is not None and shown > hi:
-                        shown = type(shown)(hi)
-            out[name] = shown
-        return out
-
-
-# --------------------------------------------------------------------------------------------------
-# the recorder
 
 @dataclass
 class RecorderStats:
@@ -328,8 +109,6 @@ def _metadata_str(value: Any) -> str:
 
 
 def _versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
     out = {}
     for dist in ("python-can", "cantools", "mcap", "zstandard"):
         try:
@@ -566,7 +345,7 @@ class McapRecorder:
             self._file_stats["unknown_id"] += 1
             return None
         try:
-            return message.name, self.decoder.decode(message, bytes(msg.data))
+            return message.name, self.decoder.decode(message, msg)
         except DecodeFailure as exc:
             self.stats.decode_errors += 1
             self.stats.reasons[exc.reason] += 1
@@ -642,8 +421,7 @@ def record_bus(
     set once frames are being received, so a caller can start its traffic without losing frames.
     ``recorder_kwargs`` go to McapRecorder (chunk_size, compression, rotate_bytes, ...).
     """
-    if dict(bus_kwargs).get("interface") == "udp_multicast":
-        raise ValueError("udp_multicast sends off this machine; use socketcan, virtual or a real adapter")
+    refuse_interface(dict(bus_kwargs).get("interface"))
     db = _load_db(db)
     bus = can.Bus(**dict(bus_kwargs))
     try:
@@ -668,9 +446,6 @@ def record_bus(
 def main(argv: list[str] | None = None) -> int:
     """``python -m bench.recorder``: record a bus until SIGINT/SIGTERM (the recorder as its own OS
     process on SocketCAN or a real adapter; the ``virtual`` bus is per process and needs threads)."""
-    import argparse
-    import signal
-
     p = argparse.ArgumentParser(prog="python -m bench.recorder", description=main.__doc__)
     p.add_argument("--dbc", required=True)
     p.add_argument("--out", required=True, help="first MCAP file, e.g. out/run.mcap")
@@ -683,8 +458,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rotate-seconds", type=float)
     p.add_argument("--flush-seconds", type=float, default=1.0)
     args = p.parse_args(argv)
-    if args.interface == "udp_multicast":
-        p.error("udp_multicast leaves this machine; use socketcan, virtual or a real adapter")
+    try:
+        refuse_interface(args.interface)
+    except SpecError as exc:
+        p.error(str(exc))
     meta = dict(kv.split("=", 1) for kv in args.meta if "=" in kv)
     bus_kwargs = {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v}
     stop = threading.Event()

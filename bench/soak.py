@@ -8,7 +8,7 @@ files). Decisions, where cli.md leaves them open:
 Run
     Lockstep only (realtime would measure the wall clock, not leaks). Defaults: wind
     ``dryden:seed=1`` (the paper's realistic wind) generated for the whole run, controller
-    ``rlmcmc``, sensor noise on, noise seed 1, the bus of bench/bus.py (``virtual`` with thread
+    ``rlmcmc``, sensor noise on, noise seed 1, the bus of dbc/bus.py (``virtual`` with thread
     nodes here; SocketCAN or a real adapter with node processes). ``wall_s`` is the bus run's wall
     time [s], ``wall_total_s`` the whole command's. The offline reference (``Scenario.run``, no
     faults) runs first, on the same Scenario the thread nodes then use: the wind is sampled once
@@ -32,7 +32,7 @@ Commands (lockstep: every tick is stepped once, by the command answering it or b
     plan (from a kill's tick to its restart's tick); an excused span ends when the restarted
     controller's commands are applied again (``takeover_ticks_max`` after the restart). Lost
     ticks within 5 ticks of a flood are also counted in ``lost_after_floods``: 2 or more foreign
-    frames with valid CRCs resynchronise the plant's alive-counter check (bench/codec.py), so
+    frames with valid CRCs resynchronise the plant's alive-counter check (dbc/codec.py), so
     the genuine controller's next command fails as bad_counter and its tick times out.
     ``commands_double_applied``: commands applied to a tick other than the one they answer
     (applied - applied_ticks), ticks stepped twice (applied_ticks + timeouts - ticks), and
@@ -77,7 +77,7 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from plant_emulator.errors import SpecError
+from dbc.errors import SpecError
 
 PROFILES = ("none", "standard")
 CYCLE_S = 300.0            # standard profile: one fault cycle per 5 simulated minutes
@@ -178,7 +178,7 @@ def fault_plan(profile: str, n_ticks: int, dt_s: float) -> list:
 
 def _bad_theta_block() -> tuple:
     """A well-formed 12-value theta block (version 65535) whose CRC-32 is off by one bit."""
-    from bench.codec import block_crc32
+    from dbc.paramblock import block_crc32
     from controller.policies import THETA_S0
 
     theta = tuple(float(v) for v in THETA_S0)
@@ -358,7 +358,7 @@ def fault_recovery(result: dict, plan: list) -> dict:
     for f in plan:
         if f.action in _REJECTED_AS:
             injected[_REJECTED_AS[f.action]] += f.count
-    kernel_filtered = result["bus"]["interface"] == "socketcan"  # bench/node.py kernel_filters
+    kernel_filtered = result["bus"]["interface"] == "socketcan"  # dbc/node.py kernel_filters
     rejected = 0
     for (role, reasons), n in injected.items():
         if kernel_filtered and reasons == ("unknown_id",):

@@ -7,7 +7,7 @@ CtrlCommand (I_L_ref, TickEcho = the tick) and, every ``status_every`` ticks (10
 plant reports PlantMode DONE.
 
 Parameter transfer: ParamHeader + ParamData frames are assembled by
-:class:`bench.codec.ParamAssembler` (sequence, CRC-32, version > running version, bounds); a
+:class:`dbc.paramblock.ParamAssembler` (sequence, CRC-32, version > running version, bounds); a
 whole valid block becomes the policy (``ControllerRuntime.set_policy``) just before the next
 control step, in the same thread, so never during one. A rejected block leaves the running theta
 untouched and sets the PARAM_REJECTED health bit until the next accepted block; CtrlStatus always
@@ -26,15 +26,17 @@ import time
 
 import numpy as np
 
-from bench.bus import BusConfig
-from bench.codec import (
-    H_EST_SATURATED, H_HOLDING, H_MEAS_STALE, H_PARAM_LOADING, H_PARAM_REJECTED, MODE_DONE,
-    ParamAssembler, signal_range,
-)
-from bench.node import Node
 from controller.policies import rbf_policy
 from controller.runtime import ControllerRuntime
-from plant_emulator.errors import SpecError
+from dbc.bus import BusConfig
+from dbc.database import (
+    H_EST_SATURATED, H_HOLDING, H_MEAS_STALE, H_PARAM_LOADING, H_PARAM_REJECTED, MODE_DONE,
+    TIMING_MODES, signal_range,
+)
+from dbc.errors import SpecError
+from dbc.node import Node
+from dbc.paramblock import ParamAssembler
+from dbc.ticks import low16
 
 
 class ControllerNode(Node):
@@ -90,9 +92,9 @@ class ControllerNode(Node):
         if s["PlantMode"] == MODE_DONE:
             self.stop()
             return
-        self._realtime = s["TimingMode"] == 0
+        self._realtime = s["TimingMode"] == TIMING_MODES["REALTIME"]
         tick = s["Tick"]
-        t16 = tick & 0xFFFF
+        t16 = low16(tick)
         a, b = self._a, self._b
         if a[0] != t16 or b[0] != t16 or tick <= self._last_tick:
             self.incomplete_ticks += 1

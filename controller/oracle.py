@@ -59,7 +59,7 @@ from numba import njit
 
 from controller.kernels import KIND_TABLE, TAB_T0
 from controller.policies import Policy
-from plant_emulator.errors import SpecError
+from dbc.errors import SpecError
 from plant_emulator.kernels import aero_torque, load_voltage, short_circuit_current
 from plant_emulator.params import (
     CP_POLY, P_B, P_IMAX, P_J, P_KT, P_WRESET, P_WTRIP, PlantParams,
@@ -352,7 +352,7 @@ def solve_oracle(wind: np.ndarray, plant: PlantParams | None = None,
 
     Args:
         wind: U_w [m/s] at the plant step for the whole run, n_ticks * steps_per_control + 1
-            samples (what :class:`bench.simulator.Scenario` holds as ``u``).
+            samples (what :class:`learner.simulator.Scenario` holds as ``u``).
         plant: plant parameters (knobs folded in); nominal when None.
         d_omega: rotor-speed grid step [rad/s].
         d_current: I_L_ref grid step [A] (shrunk to fit a whole number of steps into I_max).

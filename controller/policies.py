@@ -18,7 +18,7 @@ import numpy as np
 from controller.kernels import (
     KIND_KW2, KIND_MPPT, KIND_RBF, KIND_RBF_RICH, M_DIR, M_SIZE,
 )
-from plant_emulator.errors import SpecError
+from dbc.errors import SpecError
 from plant_emulator.params import PlantParams, kw2_gain
 
 RBF_BIAS_A = 3.5

@@ -2,7 +2,7 @@
 
 A case is (wind spec, duration_s, controller, noise seed); a controller is a spec string of cli.md
 (kw2, mppt1, mppt2, oracle, rlmcmc, rbf:PATH.json) or a theta (list/array) of the paper or rich
-policy. Results are the metrics dicts of :meth:`bench.simulator.Scenario.run`, in case order.
+policy. Results are the metrics dicts of :meth:`learner.simulator.Scenario.run`, in case order.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ _SCEN_CACHE: dict = {}
 
 
 def run_case(case: Case):
-    from bench.simulator import Scenario
+    from learner.simulator import Scenario
     from plant_emulator.params import PlantParams
 
     key = (case.wind, case.duration_s, case.seed, case.noise)
@@ -55,7 +55,7 @@ def run_case(case: Case):
     m = {k: res.metrics[k] for k in KEYS if k in res.metrics}
     m["controller"] = res.metrics.get("controller")
     if case.record:
-        from bench.simulator import TRACE_COLUMNS
+        from learner.simulator import TRACE_COLUMNS
 
         m["trace"] = {c: res.trace[:, i].copy() for i, c in enumerate(TRACE_COLUMNS)}
     return m

@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plant_emulator.errors import SpecError
+from dbc.errors import SpecError
 from plant_emulator.kernels import F_OVERSPEED, F_OVERVOLTAGE
 from plant_emulator.params import PlantParams
 from plant_emulator.wind import FileWind
@@ -98,7 +98,7 @@ def denoise_wind(u_meas: np.ndarray, dt_s: float, noise_sd: float, quantum: floa
 
 
 def _check_mcap(path: Path) -> None:
-    from bench.mcap_reader import MAGIC
+    from dbc.mcap_format import MAGIC
 
     if not path.exists():
         raise SpecError(f"log {path}: no such file")
@@ -114,7 +114,7 @@ def _check_mcap(path: Path) -> None:
 
 
 def _recorder_meta(path: Path) -> dict[str, str]:
-    from bench.mcap_reader import read_metadata
+    from dbc.mcap_reader import read_metadata
 
     return read_metadata(path).get("recorder", {})
 
@@ -123,7 +123,7 @@ def group_logs(paths: list[str | Path]) -> list[list[Path]]:
     """The runs the given logs belong to, in order of first mention: each a list of files in part
     order (the given file plus the rotated parts next to it that name it as their first file).
     SpecError for a missing, unreadable or non-MCAP file."""
-    from bench.recorder import rotated_files
+    from dbc.mcap_format import rotated_files
 
     groups: dict[tuple[Path, str], dict[int, Path]] = {}
     for given in paths:
@@ -181,7 +181,7 @@ class LoggedRun:
 
 
 def _mode_numbers() -> dict[str, int]:
-    from bench.codec import database
+    from dbc.database import database
 
     sig = database().get_message_by_name("PlantStatus").get_signal_by_name("PlantMode")
     return {str(name): int(value) for value, name in sig.choices.items()}
@@ -210,8 +210,8 @@ def read_run(files: list[Path]) -> LoggedRun:
     """Read one run's files (see :func:`group_logs`) into per-tick arrays; SpecError if the log
     has no decoded PlantMeasA or PlantStatus frames. Frames are streamed into typed arrays (about
     100 bytes per tick, so hour-long logs fit); the first frame of a repeated tick wins."""
-    from bench.mcap_reader import FileStatus, iter_messages, read_metadata
-    from bench.recorder import topic_for
+    from dbc.mcap_reader import FileStatus, iter_messages, read_metadata
+    from dbc.mcap_format import topic_for
 
     fields = {"PlantMeasA": ("MeasA_Tick16", "U_w", "Omega_r"), "PlantMeasB": ("MeasB_Tick16", "I_L"),
               "PlantStatus": ("Tick", "PlantMode", "Faults"),
@@ -322,7 +322,7 @@ def _stretches(present: np.ndarray) -> list[tuple[int, int]]:
 def cut_windows(run: LoggedRun, run_index: int, window_s: float,
                 smoothing: str = "spectral") -> RunWindows:
     """Cut a run into windows of window_s [s] of simulated time (decisions in the module doc)."""
-    from bench.codec import MODE_PROTECTION, MODE_SAFE_LAW
+    from dbc.database import MODE_PROTECTION, MODE_SAFE_LAW
     from plant_emulator.params import PlantParams
 
     n_win = int(round(window_s / DT_TICK_S))

@@ -55,7 +55,7 @@ from learner.train import (
     NORMALISATION, SELECT_SEEDS, check_mh_settings, check_training_winds, save_chains,
     select_chain,
 )
-from plant_emulator.errors import SpecError
+from dbc.errors import SpecError
 
 if TYPE_CHECKING:
     from learner.mh import Chain

@@ -95,7 +95,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
     theta_dir = Path(theta_dir) if theta_dir else DATA_DIR
     thetas = _load_thetas(theta_dir, extra or {})
     if "S2" not in thetas:
-        from plant_emulator.errors import SpecError
+        from dbc.errors import SpecError
 
         raise SpecError(f"no theta_S2.json in {theta_dir} (run `bench train --stage all` first)")
     shipped = "S3" if "S3" in thetas else "S2"  # for DATA_DIR what shipped_theta_path() picks

@@ -86,7 +86,7 @@ class RolloutTarget:
     def __init__(self, winds, duration_s: float, plant: PlantParams | None = None,
                  settings: RewardSettings | None = None, policy_factory=None, noise: bool = True,
                  initial: Sequence[tuple[float, float]] | None = None):
-        from bench.simulator import Scenario
+        from learner.simulator import Scenario
         from controller.policies import rbf_policy
 
         self.plant = plant or PlantParams()

@@ -56,7 +56,7 @@ def expand_to_rich(theta: np.ndarray) -> np.ndarray:
 
 def check_mh_settings(iterations: int | None, chains: int, step: float | None) -> None:
     """SpecError for MH settings a chain cannot run with (None: the stage's default)."""
-    from plant_emulator.errors import SpecError
+    from dbc.errors import SpecError
 
     if iterations is not None and iterations < POINT_ESTIMATE_LAST:
         raise SpecError(f"--iterations must be >= {POINT_ESTIMATE_LAST} (the point estimate is "
@@ -70,7 +70,7 @@ def check_mh_settings(iterations: int | None, chains: int, step: float | None) -
 def check_training_winds(winds: list[str]) -> None:
     """SpecError if any random wind (Dryden, Kaimal; a missing seed is seed 0) has a seed
     reserved for evaluation (< TRAINING_SEED_MIN); bad specs raise parse_wind's SpecError."""
-    from plant_emulator.errors import SpecError
+    from dbc.errors import SpecError
     from plant_emulator.wind import parse_wind
 
     for w in winds:

@@ -37,12 +37,13 @@ from collections.abc import Callable
 
 import numpy as np
 
-from bench.bus import BusConfig
-from bench.codec import (
+from dbc.bus import BusConfig
+from dbc.database import (
     MODE_CONTROLLER, MODE_DONE, MODE_INIT, MODE_PROTECTION, MODE_SAFE_LAW, MODE_STOPPED,
-    signal_range,
+    TIMING_MODES, signal_range,
 )
-from bench.node import Node, wait_until
+from dbc.node import Node, wait_until
+from dbc.ticks import low16
 from plant_emulator.kernels import F_CMD_TIMEOUT
 from plant_emulator.params import PlantParams, kw2_gain
 from plant_emulator.plant import Plant
@@ -111,7 +112,7 @@ class PlantNode(Node):
         self._lim = {sig: signal_range(msg, sig) for msg, sig in (
             ("PlantMeasA", "U_w"), ("PlantMeasA", "Omega_r"), ("PlantMeasB", "I_L"),
             ("PlantMeasB", "V_L"))}
-        self._timing = 1 if mode == "lockstep" else 0
+        self._timing = TIMING_MODES[mode.upper()]
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -150,7 +151,7 @@ class PlantNode(Node):
     # ---- frames out ----------------------------------------------------------------------------
     def _publish(self, z: np.ndarray, tick: int, mode: int) -> None:
         lim = self._lim
-        t16 = tick & 0xFFFF
+        t16 = low16(tick)
         self.send("PlantMeasA", {"U_w": _clip(z[0], lim["U_w"]),
                                  "Omega_r": _clip(z[1], lim["Omega_r"]), "MeasA_Tick16": t16})
         self.send("PlantMeasB", {"I_L": _clip(z[2], lim["I_L"]), "V_L": _clip(z[3], lim["V_L"]),

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from plant_emulator.errors import SpecError
+from dbc.errors import SpecError
 
 CP_POLY = (-0.3015, 1.9004, -4.3520, 4.1121, -1.2969, 0.2954)  # p1..p6, C_p = sum p_k l^(7-k)
 

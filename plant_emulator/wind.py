@@ -46,7 +46,7 @@ import numpy as np
 import scipy.fft
 from scipy.signal import lfilter
 
-from plant_emulator.errors import SpecError
+from dbc.errors import SpecError
 
 FT_M = 0.3048  # metres per foot
 

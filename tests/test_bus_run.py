@@ -15,9 +15,9 @@ import threading
 
 import pytest
 
-from bench.bus import resolve_bus
+from dbc.bus import resolve_bus
 from bench.commands.run import BenchSpec, Fault, run_bench
-from bench.simulator import Scenario
+from learner.simulator import Scenario
 from controller.policies import THETA_S0
 
 ENERGY_KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "energy_error_J", "ke_end_J",
@@ -209,8 +209,8 @@ def test_controller_holds_and_flags_when_measurements_go_stale(bus):
     import threading
     import time
 
-    from bench.codec import H_HOLDING, H_MEAS_STALE
-    from bench.node import Node
+    from dbc.database import H_HOLDING, H_MEAS_STALE
+    from dbc.node import Node
     from controller.node import ControllerNode
     from controller.policies import kw2_policy
     from controller.runtime import ControllerRuntime
@@ -289,8 +289,8 @@ def test_a_recorder_that_fell_behind_records_every_frame_before_it_closes(bus, t
     """Frames still queued when the run ends are drained into the MCAP (bounded to 1 s)."""
     import time
 
-    from bench import mcap_reader
-    from bench.codec import Encoder
+    from dbc import mcap_reader
+    from dbc.codec import Encoder
     from bench.commands.run import make_recorder_node
 
     path = tmp_path / "slow.mcap"

@@ -1,4 +1,4 @@
-"""The DBC (dbc/vawt.dbc) and bench/codec.py: scaling = Quantisation, exact rounding, E2E, rejects."""
+"""The DBC (dbc/vawt.dbc) and dbc/codec.py: scaling = Quantisation, exact rounding, E2E, rejects."""
 
 from __future__ import annotations
 
@@ -13,10 +13,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.codec import (
-    DBC_PATH, MAX_LOST, REJECT_REASONS, Decoder, Encoder, ParamAssembler, cycle_time_s, database,
-    param_block_frames,
-)
+from dbc.codec import MAX_LOST, REJECT_REASONS, Decoder, Encoder
+from dbc.database import DBC_PATH, cycle_time_s, database
+from dbc.paramblock import ParamAssembler, param_block_frames
 from plant_emulator.params import Quantisation
 
 E2E = ("CtrlCommand", "PlantMeasA", "PlantMeasB", "PlantStatus", "CtrlStatus")

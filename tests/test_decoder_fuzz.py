@@ -7,8 +7,9 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.bus import resolve_bus
-from bench.codec import Decoder, Encoder, database
+from dbc.bus import resolve_bus
+from dbc.codec import Decoder, Encoder
+from dbc.database import database
 from controller.node import ControllerNode
 from controller.policies import kw2_policy
 from controller.runtime import ControllerRuntime

@@ -204,7 +204,7 @@ def test_bench_train_rejects_bad_input(tmp_path, capsys):
 
 def test_stage3_refuses_evaluation_seeds():
     from learner.train import check_training_winds
-    from plant_emulator.errors import SpecError
+    from dbc.errors import SpecError
 
     check_training_winds(["dryden:seed=1000", "kaimal:mean=8,ti=0.25,seed=1234", "step:8"])
     with pytest.raises(SpecError):

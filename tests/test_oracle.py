@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.simulator import Scenario
+from learner.simulator import Scenario
 from controller.kernels import KIND_TABLE, TAB_T0
 from controller.oracle import DEFAULT_D_CURRENT, DEFAULT_D_OMEGA, solve_oracle
 from plant_emulator.kernels import aero_torque, load_voltage

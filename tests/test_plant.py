@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from bench.simulator import Scenario
+from learner.simulator import Scenario
 from plant_emulator.kernels import cp, load_voltage, short_circuit_current
 from plant_emulator.params import CP_STAR, LAMBDA_STAR, PlantParams, kw2_gain
 from plant_emulator.plant import Plant

@@ -12,7 +12,7 @@ from controller.kernels import policy_step, rbf_output
 from controller.policies import (
     THETA_S0, load_theta, mppt_policy, parse_controller, rbf_centers, rbf_policy, kw2_policy,
 )
-from plant_emulator.errors import SpecError
+from dbc.errors import SpecError
 from plant_emulator.params import kw2_gain
 
 

@@ -1,4 +1,4 @@
-"""MCAP recorder and reader (bench/recorder.py, bench/mcap_reader.py) against ../shared/spec/bus.md, Logs.
+"""MCAP recorder and reader (bench/recorder.py, dbc/mcap_reader.py) against ../shared/spec/bus.md, Logs.
 
 Frames travel over python-can's `virtual` bus (one sender Bus, one recorder Bus with a Notifier);
 the files are checked with mcap's own reader, decoded channels against cantools run independently.
@@ -28,17 +28,10 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
-from bench import mcap_reader
-from bench.recorder import (
-    TOPIC_RAW,
-    McapRecorder,
-    RecorderListener,
-    message_schema,
-    raw_frame_schema,
-    record_bus,
-    rotated_files,
-    rotated_path,
-    topic_for,
+from dbc import mcap_reader
+from bench.recorder import McapRecorder, RecorderListener, record_bus
+from dbc.mcap_format import (
+    TOPIC_RAW, message_schema, raw_frame_schema, rotated_files, rotated_path, topic_for,
 )
 
 ROOT = Path(__file__).resolve().parents[1]

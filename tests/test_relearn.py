@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from bench.codec import MODE_PROTECTION
-from bench.simulator import Scenario
+from dbc.database import MODE_PROTECTION
+from learner.simulator import Scenario
 from controller.policies import THETA_S0
 from learner.logwindows import _full_ticks, cut_windows, denoise_wind, group_logs, read_run
 from plant_emulator.params import PlantParams
@@ -30,7 +30,7 @@ FAST = ["--window", "20", "--iterations", "60", "--chains", "2", "--no-progress"
 
 @pytest.fixture(scope="module")
 def log(tmp_path_factory) -> Path:
-    from bench.bus import resolve_bus
+    from dbc.bus import resolve_bus
     from bench.commands.run import BenchSpec, Fault, run_bench
 
     path = tmp_path_factory.mktemp("relearn") / "field.mcap"
@@ -112,8 +112,8 @@ def test_ticks_unwrap_past_16_bits_even_when_status_frames_are_lost():
 
 
 def test_rotated_and_cut_logs_give_the_same_windows(log, tmp_path):
-    from bench.codec import database
-    from bench.mcap_reader import read_metadata, read_raw, to_can_message
+    from dbc.database import database
+    from dbc.mcap_reader import read_metadata, read_raw, to_can_message
     from bench.recorder import McapRecorder
 
     with McapRecorder(tmp_path / "rot.mcap", database(), read_metadata(log)["bench"],
@@ -186,8 +186,8 @@ def test_guard_keeps_the_input_theta_when_the_candidate_is_worse(log, tmp_path, 
 
 @pytest.fixture(scope="module")
 def bad_logs(tmp_path_factory, log) -> dict[str, Path]:
-    from bench.codec import database
-    from bench.mcap_reader import read_raw, to_can_message
+    from dbc.database import database
+    from dbc.mcap_reader import read_raw, to_can_message
     from bench.recorder import McapRecorder
 
     tmp_path = tmp_path_factory.mktemp("bad")

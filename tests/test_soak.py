@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from bench.bus import resolve_bus
+from dbc.bus import resolve_bus
 from bench.commands.run import FAULT_ACTIONS, make_tick_watcher
 from bench.soak import (
     Sample, baseline_s, command_accounting, fault_plan, resource_growth, soak,
@@ -133,7 +133,7 @@ def test_accounting_catches_lost_and_double_applied_commands():
 
 def test_tick_watcher_calls_the_hook_for_every_plant_status():
     """With node processes the tick hook hears PlantStatus frames (here: two thread nodes)."""
-    from bench.node import Node
+    from dbc.node import Node
 
     bus = resolve_bus("virtual")
     seen: list[int] = []

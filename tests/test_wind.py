@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.signal import welch
 
-from plant_emulator.errors import SpecError
+from dbc.errors import SpecError
 from plant_emulator.wind import FT_M, parse_wind
 
 SPECS = ["step:10", "sine:10,2,0.2", "dryden:seed=3", "kaimal:mean=8,ti=0.25,seed=1"]

@@ -28,7 +28,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def learned_controller() -> str:
     """rlmcmc when a trained theta is shipped, else kw2."""
     from controller.policies import shipped_theta_path
-    from plant_emulator.errors import SpecError
+    from dbc.errors import SpecError
 
     try:
         shipped_theta_path()
@@ -69,7 +69,7 @@ def plot_logs(logs: dict[str, list[str]], wind: str, path: Path) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from bench.mcap_reader import read_decoded
+    from dbc.mcap_reader import read_decoded
     from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w
 
     plant = PlantParams()
@@ -107,7 +107,7 @@ def plot_logs(logs: dict[str, list[str]], wind: str, path: Path) -> Path:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from bench.bus import resolve_bus
+    from dbc.bus import resolve_bus
     from bench.commands.run import BenchSpec, run_bench
 
     out = Path(args.out)

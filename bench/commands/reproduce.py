@@ -36,7 +36,7 @@ def run(args) -> int:
     from pathlib import Path
 
     from learner.report import reproduce
-    from plant_emulator.errors import SpecError
+    from dbc.errors import SpecError
 
     extra = {}
     for item in args.extra:

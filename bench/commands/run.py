@@ -1,6 +1,6 @@
 """`bench run`: the plant emulator, the controller and the recorder as nodes on a CAN bus.
 
-The bus comes from bench/bus.py (arguments, python-can config, vcan0, else `virtual`). On
+The bus comes from dbc/bus.py (arguments, python-can config, vcan0, else `virtual`). On
 `virtual` the nodes are threads of this process (one notice line on stderr); on any other
 interface they are separate OS processes (``--nodes`` overrides). The supervisor starts the
 controller and the recorder, then the plant; the run ends when the wind ends (the plant reports
@@ -70,7 +70,7 @@ class BenchSpec:
         return p if self.noise == "on" else p.without_noise()
 
     def scenario(self):
-        from bench.simulator import Scenario
+        from learner.simulator import Scenario
 
         return Scenario(self.wind, self.duration_s, self.plant_params(), seed=self.seed)
 
@@ -113,8 +113,8 @@ def make_controller_node(spec: BenchSpec, bus, scenario=None, policy=None):
 
 def make_recorder_node(bus, path: str, metadata: dict):
     """A Node around bench/recorder.py's McapRecorder (every raw frame + decoded channels)."""
-    from bench.codec import database
-    from bench.node import Node
+    from dbc.database import database
+    from dbc.node import Node
     from bench.recorder import McapRecorder, RecorderListener
 
     class RecorderNode(Node):
@@ -159,7 +159,7 @@ class Injector:
 
     @staticmethod
     def make(bus, faults: list[Fault], supervisor):
-        from bench.node import Node
+        from dbc.node import Node
 
         import can
 
@@ -200,7 +200,7 @@ class Injector:
 
             def _inject(self, action, tick, payload):
                 if action == "param_block":
-                    from bench.codec import param_block_frames
+                    from dbc.paramblock import param_block_frames
 
                     version, theta, crc = payload
                     for frame in param_block_frames(self.encoder, version, theta, crc=crc):
@@ -241,7 +241,7 @@ class Injector:
 def make_tick_watcher(bus, tick_hook: Callable[[int], None]):
     """A node that calls ``tick_hook(k)`` for every PlantStatus it hears: the tick hook of a plant
     that runs in another process (called from this node's Notifier thread)."""
-    from bench.node import Node
+    from dbc.node import Node
 
     class _TickWatcher(Node):
         role = "tick_watcher"
@@ -390,7 +390,7 @@ def _child_main(role: str) -> int:
     """
     import json
 
-    from bench.bus import BusConfig
+    from dbc.bus import BusConfig
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     conf = json.loads(sys.stdin.readline())
@@ -621,7 +621,7 @@ def run_bench(spec: BenchSpec, bus, faults: list[Fault] | None = None, log: str 
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.bus import resolve_bus
+    from dbc.bus import resolve_bus
     from controller.policies import parse_controller
 
     bus = resolve_bus(args.interface, args.channel)

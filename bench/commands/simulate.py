@@ -17,7 +17,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.simulator import Scenario
+    from learner.simulator import Scenario
 
     plant = plant_from_args(args)
     scenario = Scenario(args.wind, args.duration, plant, seed=args.seed)

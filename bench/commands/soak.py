@@ -46,7 +46,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.bus import resolve_bus
+    from dbc.bus import resolve_bus
     from bench.commands.common import print_metrics
     from bench.soak import soak, validate, writable_dir
     from bench.soak_report import TABLE_KEYS, write_outputs

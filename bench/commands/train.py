@@ -57,7 +57,7 @@ def run(args) -> int:
 
     from controller.policies import DATA_DIR, load_theta
     from learner.train import StageConfig, check_mh_settings, theta_s0, train_stage
-    from plant_emulator.errors import SpecError
+    from dbc.errors import SpecError
 
     check_mh_settings(args.iterations, args.chains, args.step)
     out = Path(args.out)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from bench import guest
 from bench.commands.common import after_dashes, positive_seconds
-from plant_emulator.errors import SpecError
+from dbc.errors import SpecError
 
 EXAMPLE = "bench vm -- .venv/bin/python -m pytest -m vcan tests/vcan -q"
 

@@ -444,7 +444,7 @@ def _dumped(lines: list[str], path: Path) -> list[can.Message]:
 
 
 def _recorded(runs: Collected) -> list[can.Message]:
-    from bench.mcap_reader import read_raw, to_can_message
+    from dbc.mcap_reader import read_raw, to_can_message
 
     return [to_can_message(frame) for _, frame in read_raw(runs.main["log"])]
 
@@ -523,7 +523,7 @@ def test_three_node_processes_in_lockstep_equal_bench_simulate(
 
 def test_recorder_mcap_equals_what_candump_heard(runs: Collected, db, tmp_path: Path,
                                                  timing_note: Callable[[str], None]) -> None:
-    from bench.mcap_reader import file_status, read_decoded, read_metadata
+    from dbc.mcap_reader import file_status, read_decoded, read_metadata
 
     dumped = _dumped(runs.candump, tmp_path / "candump.log")
     recorded = _recorded(runs)

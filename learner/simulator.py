@@ -17,7 +17,7 @@ from numba import njit
 from controller.estimator import StateEstimator, estimator_step
 from controller.kernels import policy_step
 from controller.policies import ControllerSpec, Policy, parse_controller
-from plant_emulator.errors import SpecError
+from dbc.errors import SpecError
 from plant_emulator.kernels import (
     A_SIZE, S_IL, S_OMEGA, S_SIZE, advance, load_voltage, measure, realised_current, aero_torque,
 )

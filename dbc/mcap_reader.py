@@ -1,4 +1,4 @@
-"""Read recorder logs (bench/recorder.py) back: windows of one DBC message, raw frames, metadata.
+"""Read the bench's MCAP logs (dbc.mcap_format, written by bench/recorder.py) back: windows of one DBC message, raw frames, metadata.
 
 Complete files are read through mcap's indexed reader (``make_reader(...).iter_messages(topics=...,
 time range)``, which seeks only the chunks that hold the topic and the window). A file cut short by a
@@ -7,7 +7,7 @@ so such a file is detected by its missing closing magic and read linearly with m
 (chunk CRCs checked) up to the last complete chunk: what is there is returned, nothing raised.
 
 Every function takes one path or a list of paths (a rotated set, in order: see
-``bench.recorder.rotated_files``) and returns records in log-time order. Time windows are half-open,
+``dbc.mcap_format.rotated_files``) and returns records in log-time order. Time windows are half-open,
 ``start_ns <= log_time < end_ns``, in integer ns like the recorder's log_time.
 """
 
@@ -25,16 +25,16 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator, Union
 
 import can
+import cantools
 from mcap.exceptions import McapError
 from mcap.reader import McapReader, make_reader
 from mcap.records import Attachment, Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 
-from bench.recorder import TOPIC_RAW, topic_for
+from dbc.mcap_format import MAGIC, TOPIC_RAW, topic_for
 
 logger = logging.getLogger(__name__)
 
-MAGIC = b"\x89MCAP0\r\n"
 PathLike = Union[str, Path]
 Paths = Union[PathLike, Iterable[PathLike]]
 
@@ -204,8 +204,6 @@ def read_metadata(path: PathLike) -> dict[str, dict[str, str]]:
 
 def read_dbc(path: PathLike):
     """The DBC the recorder attached to the file, as a cantools database (None if absent)."""
-    import cantools
-
     for att in _iter_other(Path(path), Attachment):
         if att.name == "bus.dbc":
             return cantools.database.load_string(att.data.decode(), database_format="dbc")

@@ -41,8 +41,8 @@ from collections import Counter
 
 import can
 
-from bench.bus import BusConfig
-from bench.codec import Decoder, Encoder
+from dbc.bus import BusConfig
+from dbc.codec import Decoder, Encoder
 
 
 class Node(can.Listener):

@@ -1,19 +1,17 @@
-"""The DBC model (dbc/vawt.dbc) and everything that turns signals into frames and back.
+"""Signals into frames and back, with the E2E protection of docs/bus.md.
 
-* :func:`database` loads the DBC once with cantools; nodes never pack bytes themselves.
 * :class:`Encoder` (one per sending node): ``encode(name, values) -> can.Message`` with
   ``strict=True`` (an out-of-range value raises), fills the rolling alive counter and the CRC-8
   of E2E-protected frames.
 * :class:`Decoder` (one per receiving node): ``decode(msg) -> (name, signals) | None``; a frame
   that fails validation is counted in :attr:`Decoder.rejects` under its reason and never returned:
   ``unknown_id`` (not in the DBC, extended, remote or error frame), ``bad_dlc`` (not 8 bytes or
-  CAN FD), ``bad_crc``, ``out_of_range`` (a decoded value outside the DBC signal's [min, max]),
+  CAN FD), ``bad_crc``, ``out_of_range`` (a decoded value outside the DBC signal's [min, max]:
+  the rule of :mod:`dbc.frames`, shared with the recorder),
   ``bad_counter`` (repeated, or skipped more than ``MAX_LOST`` frames), checked in that order
   (the counter last, so a frame rejected otherwise never moves the counter state). Nothing
   raises.
-* Parameter transfer: :func:`param_block_frames` splits a theta block into ParamHeader +
-  ParamData frames; :class:`ParamAssembler` rebuilds it and checks sequence, CRC-32, version and
-  bounds before handing out a whole block.
+* The parameter block (ParamHeader + ParamData) is :mod:`dbc.paramblock`.
 
 E2E protection (frames with ``<Name>_CRC`` and ``<Name>_Counter`` signals): AUTOSAR E2E profile 2
 as implemented by :mod:`cantools.autosar.end_to_end`: byte 0 = CRC-8 (polynomial 0x2F, CRC8H2F)
@@ -24,17 +22,14 @@ Counter rule (receiver): accept when the counter advanced by 1 .. 1 + MAX_LOST; 
 is rejected; after a jump (a sender restarted) the first frame is rejected and the next one that
 continues it resynchronises, so a restarted controller costs one frame.
 
-Rounding: every scaled signal has offset 0 and the scale of :class:`~plant_emulator.params.
-Quantisation`; cantools encodes round(v / scale) and decodes raw * scale, so a value already
+Rounding: every scaled signal has offset 0 and the scale of the plant's sensor quantisation
+(docs/plant-model.md); cantools encodes round(v / scale) and decodes raw * scale, so a value already
 quantised as round(x / q) * q (what the plant's sensors and the controller's command produce)
 arrives bit-identical (``tests/test_codec.py`` checks it).
 """
 
 from __future__ import annotations
 
-import math
-import struct
-import zlib
 from collections import Counter
 from dataclasses import dataclass
 from functools import lru_cache
@@ -44,35 +39,11 @@ import can
 import cantools
 from cantools.autosar.end_to_end import compute_profile2_crc
 
-DBC_PATH = Path(__file__).resolve().parent.parent / "dbc" / "vawt.dbc"
+from dbc.database import DBC_PATH, database
+from dbc.frames import Limit, length_ok, limits
+
 REJECT_REASONS = ("bad_crc", "bad_counter", "bad_dlc", "out_of_range", "unknown_id")
 MAX_LOST = 2  # frames a receiver tolerates losing between two accepted counters
-
-# PlantStatus.PlantMode
-MODE_INIT, MODE_CONTROLLER, MODE_SAFE_LAW, MODE_PROTECTION, MODE_DONE, MODE_STOPPED = range(6)
-# CtrlStatus.Health bits
-H_MEAS_STALE, H_HOLDING, H_PARAM_REJECTED, H_PARAM_LOADING, H_EST_SATURATED = 1, 2, 4, 8, 16
-# ParamHeader.BlockPolicy -> number of theta values
-BLOCK_POLICIES = {4: ("rbf-paper", 12), 5: ("rbf-rich", 42)}
-THETA_ABS_MAX = 1.0e4  # bounds check of a received theta: finite, |value| <= this, sigma > 0
-SEG_BYTES = 7
-
-
-@lru_cache(maxsize=4)
-def database(path: str | Path = DBC_PATH) -> cantools.database.can.Database:
-    """The cantools model of the DBC (loaded once per process)."""
-    return cantools.database.load_file(str(path), strict=True)
-
-
-def signal_range(message: str, signal: str) -> tuple[float, float]:
-    """The DBC's [minimum, maximum] of one signal, in its physical unit."""
-    s = database().get_message_by_name(message).get_signal_by_name(signal)
-    return float(s.minimum), float(s.maximum)
-
-
-def cycle_time_s(name: str) -> float | None:
-    ms = database().get_message_by_name(name).cycle_time
-    return ms / 1000.0 if ms else None
 
 
 @dataclass
@@ -82,7 +53,7 @@ class _MsgInfo:
     crc_signal: str | None
     counter_signal: str | None
     data_id: int
-    limits: tuple[tuple[str, float, float], ...]  # checked on decode (half a step of slack)
+    limits: tuple[Limit, ...]  # the range rule of dbc.frames
 
     @property
     def e2e(self) -> bool:
@@ -96,14 +67,8 @@ def _infos(path: str | Path = DBC_PATH) -> dict[int, _MsgInfo]:
         names = {s.name for s in m.signals}
         crc = f"{m.name}_CRC" if f"{m.name}_CRC" in names else None
         ctr = f"{m.name}_Counter" if f"{m.name}_Counter" in names else None
-        limits = []
-        for s in m.signals:
-            if s.name in (crc, ctr) or s.minimum is None or s.maximum is None:
-                continue
-            slack = 0.5 * abs(s.scale)
-            limits.append((s.name, s.minimum - slack, s.maximum + slack))
         infos[m.frame_id] = _MsgInfo(m, m.name, crc, ctr if crc else None, m.frame_id & 0xFF,
-                                     tuple(limits))
+                                     limits(m, skip={crc, ctr}))
     return infos
 
 
@@ -181,7 +146,7 @@ class Decoder:
             self.ignored += 1
             return None
         data = msg.data
-        if msg.is_fd or len(data) != 8 or msg.dlc != 8:
+        if not length_ok(info.msg, msg):
             self._reject("bad_dlc")
             return None
         if info.e2e and compute_profile2_crc(bytes(data), info.data_id) != data[0]:
@@ -192,9 +157,8 @@ class Decoder:
         except Exception:  # noqa: BLE001 - a peer's bytes must never crash a node
             self._reject("out_of_range")
             return None
-        for sig, lo, hi in info.limits:
-            v = signals[sig]
-            if not lo <= v <= hi:
+        for sig, lo, hi, _, _ in info.limits:  # dbc.frames.in_range, inlined (hot path)
+            if not lo <= signals[sig] <= hi:
                 self._reject("out_of_range")
                 return None
         # the counter is checked last, so a frame rejected for another reason never moves it
@@ -222,102 +186,3 @@ class Decoder:
         if delta != 0:
             self._candidate[fid] = c
         return False
-
-
-# ---- parameter transfer ------------------------------------------------------------------------
-
-def block_crc32(version: int, policy: int, values: bytes) -> int:
-    n = len(values) // 8
-    return zlib.crc32(struct.pack("<HBB", version, policy, n) + values) & 0xFFFFFFFF
-
-
-def param_block_frames(encoder: Encoder, version: int, theta, policy: int | None = None,
-                       crc: int | None = None) -> list[can.Message]:
-    """ParamHeader + ParamData frames for a theta block (float64 little endian values).
-
-    ``crc`` overrides the CRC-32 (fault injection only).
-    """
-    values = [float(v) for v in theta]
-    if policy is None:
-        policy = 4 if len(values) == 12 else 5
-    payload = struct.pack(f"<{len(values)}d", *values)
-    if crc is None:
-        crc = block_crc32(version, policy, payload)
-    frames = [encoder.encode("ParamHeader", {"BlockVersion": version, "BlockPolicy": policy,
-                                             "BlockNValues": len(values), "BlockCrc32": crc})]
-    n_seg = -(-len(payload) // SEG_BYTES)
-    padded = payload.ljust(n_seg * SEG_BYTES, b"\0")
-    for i in range(n_seg):
-        chunk = int.from_bytes(padded[i * SEG_BYTES:(i + 1) * SEG_BYTES], "little")
-        frames.append(encoder.encode("ParamData", {"SegIndex": i + 1, "SegData": chunk}))
-    return frames
-
-
-@dataclass
-class ParamBlock:
-    version: int
-    policy: str
-    theta: tuple[float, ...]
-
-
-class ParamAssembler:
-    """Rebuilds a theta block from decoded ParamHeader / ParamData signals.
-
-    :meth:`feed` returns a :class:`ParamBlock` once the last segment of a block whose CRC-32,
-    version (greater than ``running_version``) and bounds check out has arrived; rejected blocks
-    are counted in :attr:`rejects` (``block_sequence``, ``block_crc``, ``block_version``,
-    ``block_bounds``) and leave nothing behind.
-    """
-
-    def __init__(self):
-        self.rejects: Counter[str] = Counter()
-        self.accepted = 0
-        self._header: dict | None = None
-        self._segs: dict[int, int] = {}
-
-    @property
-    def loading(self) -> bool:
-        return self._header is not None
-
-    def feed(self, name: str, signals: dict, running_version: int) -> ParamBlock | None:
-        if name == "ParamHeader":
-            if self._header is not None:
-                self.rejects["block_sequence"] += 1  # a new header aborts an unfinished block
-            self._header = signals
-            self._segs = {}
-            return None
-        if name != "ParamData":
-            return None
-        if self._header is None:
-            self.rejects["block_sequence"] += 1
-            return None
-        h = self._header
-        n_values = int(h["BlockNValues"])
-        n_seg = -(-8 * n_values // SEG_BYTES)
-        idx = int(signals["SegIndex"])
-        if idx != len(self._segs) + 1 or idx > n_seg:
-            self.rejects["block_sequence"] += 1
-            self._header = None
-            return None
-        self._segs[idx] = int(signals["SegData"])
-        if idx < n_seg:
-            return None
-        self._header = None
-        payload = b"".join(self._segs[i].to_bytes(SEG_BYTES, "little")
-                           for i in range(1, n_seg + 1))[:8 * n_values]
-        version, policy = int(h["BlockVersion"]), int(h["BlockPolicy"])
-        if block_crc32(version, policy, payload) != int(h["BlockCrc32"]):
-            self.rejects["block_crc"] += 1
-            return None
-        if version <= running_version:
-            self.rejects["block_version"] += 1
-            return None
-        kind = BLOCK_POLICIES.get(policy)
-        theta = struct.unpack(f"<{n_values}d", payload)
-        if (kind is None or kind[1] != n_values
-                or not all(math.isfinite(v) and abs(v) <= THETA_ABS_MAX for v in theta)
-                or not all(v > 0.0 for v in theta[:6])):
-            self.rejects["block_bounds"] += 1
-            return None
-        self.accepted += 1
-        return ParamBlock(version, kind[0], theta)

@@ -9,8 +9,8 @@ Order (first that applies wins):
 4. python-can's ``virtual`` interface (all nodes as threads of one process), announced by one
    notice line on stderr.
 
-``udp_multicast`` is refused: it sends to a multicast group over the default route, that is, off
-this machine (../shared/spec/bus.md).
+``udp_multicast`` is refused (:func:`refuse_interface`, the one place that says so): it sends to a
+multicast group over the default route, that is, off this machine (docs/bus.md).
 
 A ``virtual`` bus only connects Bus objects of one process, so :attr:`BusConfig.threads` says the
 nodes must run as threads; any other interface gets separate OS processes by default.
@@ -23,7 +23,10 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from plant_emulator.errors import SpecError
+import can
+import can.util
+
+from dbc.errors import SpecError
 
 REFUSED = {"udp_multicast": "sends off this machine over the default route (use 'virtual', or "
                             "'socketcan' with vcan0)"}
@@ -61,10 +64,8 @@ class BusConfig:
     def as_json(self) -> dict:
         return {"interface": self.interface, "channel": self.channel, "source": self.source}
 
-    def open(self, **kwargs):
+    def open(self, **kwargs) -> can.BusABC:
         """A new python-can Bus on this configuration (one per node: one Notifier per Bus)."""
-        import can
-
         options = dict(self.kwargs, **kwargs)
         try:
             return can.Bus(interface=self.interface, channel=self.channel, **options)
@@ -77,11 +78,14 @@ def vcan0_present() -> bool:
     return Path("/sys/class/net/vcan0").exists()
 
 
-def _check(interface: str) -> None:
+def refuse_interface(interface: str | None) -> None:
+    """SpecError for an interface the bench never uses (``udp_multicast``: off the machine)."""
     if interface in REFUSED:
         raise SpecError(f"CAN interface '{interface}' is refused: {REFUSED[interface]}")
-    import can
 
+
+def _check(interface: str) -> None:
+    refuse_interface(interface)
     if interface not in can.VALID_INTERFACES:
         raise SpecError(f"unknown CAN interface '{interface}' (python-can knows: "
                         f"{', '.join(sorted(can.VALID_INTERFACES))})")
@@ -119,9 +123,6 @@ def resolve_bus(interface: str | None = None, channel: str | None = None) -> Bus
 
 def _python_can_config(channel: str | None) -> dict | None:
     """python-can's own configuration (environment, ~/.canrc, can.ini), or None if there is none."""
-    import can
-    import can.util
-
     given = {"channel": channel} if channel else {}
     try:
         config = can.util.load_config(config=given)
