@@ -11,19 +11,19 @@ import time
 
 import numpy as np
 
+from controller.policies import rbf_policy
+from learner.perf import mh_iterations_per_s
+from learner.simulator import Scenario
+from plant_emulator.params import PlantParams
+
 ROLLOUT_S = 150.0
 
 
 def _scenario(duration_s: float):
-    from learner.simulator import Scenario
-    from plant_emulator.params import PlantParams
-
     return Scenario("step:10", duration_s, PlantParams(), seed=1)
 
 
 def _policy():
-    from controller.policies import rbf_policy
-
     return rbf_policy(np.array([3.0, 3.0, 1.0, 5.0, 5.0, 1.0, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3]))
 
 
@@ -80,7 +80,6 @@ def host_stalls(seconds: float = 3.0, threshold_s: float = 0.0005) -> dict:
 
 def collect() -> dict:
     """All figures of `bench perf --json`."""
-    from plant_emulator.params import PlantParams
 
     times = rollout_timings()
     median = statistics.median(times)
@@ -95,11 +94,6 @@ def collect() -> dict:
         "python_steps_per_s": steps / python_s,
         "speedup_vs_python": python_s / median,
         **host_stalls(),
+        "mh_iterations_per_s": mh_iterations_per_s(),
     }
-    try:
-        from learner.perf import mh_iterations_per_s
-    except ImportError:
-        pass
-    else:
-        figures["mh_iterations_per_s"] = mh_iterations_per_s()
     return figures

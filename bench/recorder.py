@@ -35,8 +35,17 @@ from bench import __version__
 from dbc.bus import refuse_interface
 from dbc.errors import SpecError
 from dbc.mcap_format import (
-    RAW_SCHEMA_NAME, TOPIC_PREFIX, TOPIC_RAW, DecodeFailure, FrameDecoder, message_schema,
-    raw_frame_schema, raw_record, rotated_path, timestamp_ns, topic_for,
+    RAW_SCHEMA_NAME,
+    TOPIC_PREFIX,
+    TOPIC_RAW,
+    DecodeFailure,
+    FrameDecoder,
+    message_schema,
+    raw_frame_schema,
+    raw_record,
+    rotated_path,
+    timestamp_ns,
+    topic_for,
 )
 
 logger = logging.getLogger(__name__)

@@ -77,7 +77,14 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
+from bench.commands.run import BenchSpec, Fault, run_bench
+from controller.policies import THETA_S0
+from controller.specs import parse_controller
 from dbc.errors import SpecError
+from dbc.paramblock import block_crc32
+from plant_emulator.node import SAFE_AFTER_TICKS
+from plant_emulator.params import PlantParams
+from plant_emulator.wind import parse_wind
 
 PROFILES = ("none", "standard")
 CYCLE_S = 300.0            # standard profile: one fault cycle per 5 simulated minutes
@@ -126,9 +133,6 @@ def validate(hours: float, wind: str, controller: str, plant: str, threads: bool
     that holds the scenario: one with thread nodes; plant, controller and this one with
     processes) must fit in 80 % of MemAvailable.
     """
-    from controller.policies import parse_controller
-    from plant_emulator.params import PlantParams
-    from plant_emulator.wind import parse_wind
 
     if not (math.isfinite(hours) and hours > 0):
         raise SpecError(f"--hours must be a positive number of simulated hours, got {hours}")
@@ -157,7 +161,6 @@ def _mem_available_mb() -> float | None:
 
 def fault_plan(profile: str, n_ticks: int, dt_s: float) -> list:
     """The :class:`~bench.commands.run.Fault` list of a profile for a run of ``n_ticks``."""
-    from bench.commands.run import Fault
 
     if profile not in PROFILES:
         raise SpecError(f"unknown fault profile '{profile}' ({', '.join(PROFILES)})")
@@ -178,8 +181,6 @@ def fault_plan(profile: str, n_ticks: int, dt_s: float) -> list:
 
 def _bad_theta_block() -> tuple:
     """A well-formed 12-value theta block (version 65535) whose CRC-32 is off by one bit."""
-    from dbc.paramblock import block_crc32
-    from controller.policies import THETA_S0
 
     theta = tuple(float(v) for v in THETA_S0)
     crc = block_crc32(65535, 4, struct.pack("<12d", *theta)) ^ 1
@@ -345,7 +346,6 @@ def command_accounting(result: dict, plan: list) -> dict:
 
 def fault_recovery(result: dict, plan: list) -> dict:
     """What the bench recovered from: kills (via the safe law), rejected frames and theta blocks."""
-    from plant_emulator.node import SAFE_AFTER_TICKS
 
     plant = _node_reports(result, "plant")[0]
     ticks = result["ticks"]
@@ -385,7 +385,6 @@ def soak(hours: float, bus, wind: str = "dryden:seed=1", controller: str = "rlmc
          lockstep_timeout_s: float = 0.25, nodes: str = "auto", progress: bool = True) -> dict:
     """Run the soak; returns the ``bench soak --json`` object (plus ``samples``, a list of
     :class:`Sample`, which the report writes to resources.csv and takes out of the JSON)."""
-    from bench.commands.run import BenchSpec, run_bench
 
     t_start = time.perf_counter()
     threads = bus.node_threads(nodes)

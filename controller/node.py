@@ -30,8 +30,14 @@ from controller.policies import rbf_policy
 from controller.runtime import ControllerRuntime
 from dbc.bus import BusConfig
 from dbc.database import (
-    H_EST_SATURATED, H_HOLDING, H_MEAS_STALE, H_PARAM_LOADING, H_PARAM_REJECTED, MODE_DONE,
-    TIMING_MODES, signal_range,
+    H_EST_SATURATED,
+    H_HOLDING,
+    H_MEAS_STALE,
+    H_PARAM_LOADING,
+    H_PARAM_REJECTED,
+    MODE_DONE,
+    TIMING_MODES,
+    signal_range,
 )
 from dbc.errors import SpecError
 from dbc.node import Node

@@ -62,7 +62,14 @@ from controller.policies import Policy
 from dbc.errors import SpecError
 from plant_emulator.kernels import aero_torque, load_voltage, short_circuit_current
 from plant_emulator.params import (
-    CP_POLY, P_B, P_IMAX, P_J, P_KT, P_WRESET, P_WTRIP, PlantParams,
+    CP_POLY,
+    P_B,
+    P_IMAX,
+    P_J,
+    P_KT,
+    P_WRESET,
+    P_WTRIP,
+    PlantParams,
 )
 
 DEFAULT_D_OMEGA = 0.1  # rad/s

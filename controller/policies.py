@@ -1,23 +1,25 @@
 """Control policies as plain objects over the numba kernels of :mod:`controller.kernels`.
 
 A policy holds ``kind`` (kernel id), ``prm`` (constant parameters) and makes a fresh mutable
-state with :meth:`Policy.initial_state`. ``parse_controller`` turns a controller spec of cli.md
-(kw2 | mppt1 | mppt2 | oracle | rlmcmc | rbf:PATH.json) into a policy. The oracle needs the whole
-wind in advance, so specs resolve to a :class:`ControllerSpec` whose ``bind`` builds the policy
-for one run.
+state with :meth:`Policy.initial_state`. Controller specs of the command line become policies in
+:mod:`controller.specs`; theta files are read in :mod:`controller.thetas`.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from controller.kernels import (
-    KIND_KW2, KIND_MPPT, KIND_RBF, KIND_RBF_RICH, M_DIR, M_SIZE,
+    KIND_KW2,
+    KIND_MPPT,
+    KIND_RBF,
+    KIND_RBF_RICH,
+    M_DIR,
+    M_SIZE,
 )
+from dbc.database import POLICY_IDS, THETA_SIZES
 from dbc.errors import SpecError
 from plant_emulator.params import PlantParams, kw2_gain
 
@@ -26,9 +28,6 @@ RBF_BIAS_A = 3.5
 RBF_RANGES = ((4.66, 11.31), (-8.33, 8.32), (0.83, 9.13), (3.32, 36.52), (5.0, 35.0),
               (-4.998, 4.992))
 THETA_S0 = np.array([20.0] * 6 + [1.0] * 6)
-DATA_DIR = Path(__file__).parent / "data"
-POLICY_IDS = {"kw2": 1, "mppt1": 2, "mppt2": 3, "rbf-paper": 4, "rbf-rich": 5, "oracle": 6,
-              "rlmcmc": 7}
 
 
 @dataclass
@@ -78,9 +77,9 @@ def rbf_policy(theta: np.ndarray, plant: PlantParams | None = None, version: int
                name: str = "rbf-paper") -> Policy:
     """The paper's RBFNN (theta = [sigma_1..6, w_1..6]) or the rich variant (6 + 36 values)."""
     theta = np.asarray(theta, dtype=float)
-    if theta.shape == (12,):
+    if theta.shape == (THETA_SIZES["rbf-paper"],):
         kind = KIND_RBF
-    elif theta.shape == (42,):
+    elif theta.shape == (THETA_SIZES["rbf-rich"],):
         kind = KIND_RBF_RICH
         name = "rbf-rich" if name == "rbf-paper" else name
     else:
@@ -94,91 +93,3 @@ def rbf_policy(theta: np.ndarray, plant: PlantParams | None = None, version: int
     m = np.exp(-odd[None, :] * (spacing**2 / (2.0 * theta[:6] ** 2))[:, None])
     prm = np.concatenate(([i_max, RBF_BIAS_A], centers.ravel(), theta[:6], m.ravel(), theta[6:]))
     return Policy(name, kind, prm, uses_estimator=True, version=version)
-
-
-def load_theta(path: str | Path) -> tuple[np.ndarray, dict]:
-    """Read a theta file {"policy": "rbf-paper"|"rbf-rich", "theta": [...], "version": int}."""
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except OSError as exc:
-        raise SpecError(f"theta file {path}: {exc.strerror}") from None
-    except json.JSONDecodeError as exc:
-        raise SpecError(f"theta file {path}: not JSON ({exc.msg} at line {exc.lineno})") from None
-    if not isinstance(doc, dict) or "theta" not in doc:
-        raise SpecError(f"theta file {path}: needs an object with a 'theta' list")
-    policy = doc.get("policy", "rbf-paper")
-    if policy not in ("rbf-paper", "rbf-rich"):
-        raise SpecError(f"theta file {path}: unknown policy '{policy}'")
-    try:
-        theta = np.array(doc["theta"], dtype=float)
-    except (TypeError, ValueError):
-        raise SpecError(f"theta file {path}: 'theta' must be a list of numbers") from None
-    want = 12 if policy == "rbf-paper" else 42
-    if theta.shape != (want,):
-        raise SpecError(f"theta file {path}: policy {policy} needs {want} values, got {theta.size}")
-    if not np.all(np.isfinite(theta)) or np.any(theta[:6] <= 0):
-        raise SpecError(f"theta file {path}: values must be finite with every sigma > 0")
-    version = doc.get("version", 0)
-    if not isinstance(version, int):
-        raise SpecError(f"theta file {path}: 'version' must be an integer")
-    return theta, doc
-
-
-def shipped_theta_path() -> Path:
-    """The last training stage the project ships: theta_S3, else theta_S2."""
-    for stage in ("S3", "S2"):
-        path = DATA_DIR / f"theta_{stage}.json"
-        if path.exists():
-            return path
-    raise SpecError("controller 'rlmcmc': no trained theta is shipped yet (run `bench train`)")
-
-
-@dataclass(frozen=True)
-class ControllerSpec:
-    """A parsed controller spec; ``bind`` makes the policy for one run (the oracle needs the wind)."""
-
-    spec: str
-
-    @property
-    def name(self) -> str:
-        return self.spec.split(":")[0]
-
-    def bind(self, plant: PlantParams, wind: np.ndarray | None = None) -> Policy:
-        """Policy for one run; ``wind`` (U_w [m/s] at every PLANT step, the whole run) is needed
-        only by the oracle."""
-        name = self.name
-        if name == "kw2":
-            return kw2_policy(plant)
-        if name == "mppt1":
-            return mppt_policy(0.02, "mppt1", plant)
-        if name == "mppt2":
-            return mppt_policy(0.01, "mppt2", plant)
-        if name == "oracle":
-            from controller.oracle import oracle_policy
-
-            if wind is None:
-                raise SpecError("controller 'oracle' needs the whole wind in advance")
-            return oracle_policy(wind, plant)
-        path = shipped_theta_path() if name == "rlmcmc" else Path(self.spec[4:])
-        theta, doc = load_theta(path)
-        return rbf_policy(theta, plant, version=int(doc.get("version", 0)),
-                          name="rlmcmc" if name == "rlmcmc" else doc.get("policy", "rbf-paper"))
-
-
-def parse_controller(spec: str) -> ControllerSpec:
-    """Check a controller spec of cli.md; theta files are read (and checked) here already."""
-    spec = spec.strip()
-    if spec in ("kw2", "mppt1", "mppt2", "oracle"):
-        return ControllerSpec(spec)
-    if spec == "rlmcmc":
-        load_theta(shipped_theta_path())
-        return ControllerSpec(spec)
-    if spec.startswith("rbf:") and len(spec) > 4:
-        load_theta(spec[4:])
-        return ControllerSpec(spec)
-    raise SpecError(f"unknown controller '{spec}' (kw2, mppt1, mppt2, oracle, rlmcmc, rbf:PATH.json)")
-
-
-__all__ = ["Policy", "ControllerSpec", "parse_controller", "rbf_policy", "kw2_policy",
-           "mppt_policy", "load_theta", "THETA_S0"]

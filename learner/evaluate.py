@@ -14,6 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller.policies import rbf_policy
+from learner.simulator import TRACE_COLUMNS, Scenario
+from plant_emulator.params import PlantParams
+
 KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "efficiency_aero", "efficiency_elec",
         "energy_error_J", "ke_end_J", "max_current_A", "max_voltage_V", "max_omega_rad_s",
         "faults")
@@ -32,7 +36,6 @@ class Case:
 def _policy(controller, plant):
     if isinstance(controller, str):
         return controller
-    from controller.policies import rbf_policy
 
     return rbf_policy(np.asarray(controller, dtype=float), plant)
 
@@ -41,9 +44,6 @@ _SCEN_CACHE: dict = {}
 
 
 def run_case(case: Case):
-    from learner.simulator import Scenario
-    from plant_emulator.params import PlantParams
-
     key = (case.wind, case.duration_s, case.seed, case.noise)
     sc = _SCEN_CACHE.get(key)
     if sc is None:
@@ -55,8 +55,6 @@ def run_case(case: Case):
     m = {k: res.metrics[k] for k in KEYS if k in res.metrics}
     m["controller"] = res.metrics.get("controller")
     if case.record:
-        from learner.simulator import TRACE_COLUMNS
-
         m["trace"] = {c: res.trace[:, i].copy() for i, c in enumerate(TRACE_COLUMNS)}
     return m
 

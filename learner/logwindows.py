@@ -46,13 +46,16 @@ from pathlib import Path
 
 import numpy as np
 
+from dbc.database import MODE_PROTECTION, MODE_SAFE_LAW, PLANT_MODES
 from dbc.errors import SpecError
+from dbc.mcap_format import MAGIC, rotated_files, topic_for
+from dbc.mcap_reader import FileStatus, iter_messages, read_metadata
+from dbc.ticks import at_or_after, at_or_before
 from plant_emulator.kernels import F_OVERSPEED, F_OVERVOLTAGE
 from plant_emulator.params import PlantParams
 from plant_emulator.wind import FileWind
 
 DT_TICK_S = PlantParams().dt_control_s  # one control tick of simulated time [s]
-TICK_WRAP = 1 << 16              # MeasA/B_Tick16 wrap
 WELCH_SEGMENT = 512              # samples per Welch segment (5.12 s at 10 ms)
 SMOOTHING = ("spectral", "wiener", "none")
 LATCHING_FAULTS = F_OVERSPEED | F_OVERVOLTAGE  # latched (F_CMD_TIMEOUT is not)
@@ -98,8 +101,6 @@ def denoise_wind(u_meas: np.ndarray, dt_s: float, noise_sd: float, quantum: floa
 
 
 def _check_mcap(path: Path) -> None:
-    from dbc.mcap_format import MAGIC
-
     if not path.exists():
         raise SpecError(f"log {path}: no such file")
     if path.is_dir():
@@ -114,8 +115,6 @@ def _check_mcap(path: Path) -> None:
 
 
 def _recorder_meta(path: Path) -> dict[str, str]:
-    from dbc.mcap_reader import read_metadata
-
     return read_metadata(path).get("recorder", {})
 
 
@@ -123,7 +122,6 @@ def group_logs(paths: list[str | Path]) -> list[list[Path]]:
     """The runs the given logs belong to, in order of first mention: each a list of files in part
     order (the given file plus the rotated parts next to it that name it as their first file).
     SpecError for a missing, unreadable or non-MCAP file."""
-    from dbc.mcap_format import rotated_files
 
     groups: dict[tuple[Path, str], dict[int, Path]] = {}
     for given in paths:
@@ -175,16 +173,8 @@ class LoggedRun:
     @property
     def noise_sd_m_s(self) -> float:
         """The anemometer noise of the logged run [m/s] (plant-model.md; 0 if logged noise off)."""
-        from plant_emulator.params import PlantParams
 
         return 0.0 if self.metadata.get("noise") == "off" else PlantParams().noise.u_w_m_s
-
-
-def _mode_numbers() -> dict[str, int]:
-    from dbc.database import database
-
-    sig = database().get_message_by_name("PlantStatus").get_signal_by_name("PlantMode")
-    return {str(name): int(value) for value, name in sig.choices.items()}
 
 
 def _full_ticks(meas_ns: np.ndarray, tick16: np.ndarray, status_ns: np.ndarray,
@@ -193,9 +183,8 @@ def _full_ticks(meas_ns: np.ndarray, tick16: np.ndarray, status_ns: np.ndarray,
     idx = np.searchsorted(status_ns, meas_ns, side="left")
     after = idx < status_ns.size
     ref = status_tick[np.minimum(idx, status_ns.size - 1)]
-    back = ref - np.mod(ref - tick16, TICK_WRAP)        # the latest tick <= ref with these bits
-    forward = ref + np.mod(tick16 - ref, TICK_WRAP)     # no status after it: the next such tick
-    return np.where(after, back, forward)
+    # the latest tick <= ref with these bits; with no status after it, the next such tick
+    return np.where(after, at_or_before(ref, tick16), at_or_after(ref, tick16))
 
 
 def _first_per_tick(ticks: np.ndarray, first: int, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -210,15 +199,13 @@ def read_run(files: list[Path]) -> LoggedRun:
     """Read one run's files (see :func:`group_logs`) into per-tick arrays; SpecError if the log
     has no decoded PlantMeasA or PlantStatus frames. Frames are streamed into typed arrays (about
     100 bytes per tick, so hour-long logs fit); the first frame of a repeated tick wins."""
-    from dbc.mcap_reader import FileStatus, iter_messages, read_metadata
-    from dbc.mcap_format import topic_for
 
     fields = {"PlantMeasA": ("MeasA_Tick16", "U_w", "Omega_r"), "PlantMeasB": ("MeasB_Tick16", "I_L"),
               "PlantStatus": ("Tick", "PlantMode", "Faults"),
               "CtrlStatus": ("ParamVersion", "PolicyId")}
     names = {topic_for(m): m for m in fields}
     cols = {m: [array("q")] + [array("d") for _ in keys] for m, keys in fields.items()}
-    modes = _mode_numbers()
+    modes = PLANT_MODES
     statuses: list[FileStatus] = []
     try:
         for t_ns, topic, data in iter_messages(files, list(names), statuses=statuses):
@@ -322,8 +309,6 @@ def _stretches(present: np.ndarray) -> list[tuple[int, int]]:
 def cut_windows(run: LoggedRun, run_index: int, window_s: float,
                 smoothing: str = "spectral") -> RunWindows:
     """Cut a run into windows of window_s [s] of simulated time (decisions in the module doc)."""
-    from dbc.database import MODE_PROTECTION, MODE_SAFE_LAW
-    from plant_emulator.params import PlantParams
 
     n_win = int(round(window_s / DT_TICK_S))
     quantum = PlantParams().quant.u_w_m_s

@@ -6,13 +6,14 @@ import time
 
 import numpy as np
 
+from controller.policies import THETA_S0
+from learner.mh import run_chain
+from learner.reward import RolloutTarget
+
 
 def mh_iterations_per_s(iterations: int = 40, seed: int = 0) -> float:
     """Stage-1 iterations (one 150 s step-8 rollout each, paper reward, sensor noise on) per second
     on one core, after a warm-up rollout (numba compile/load excluded)."""
-    from controller.policies import THETA_S0
-    from learner.mh import run_chain
-    from learner.reward import RolloutTarget
 
     target = RolloutTarget(["step:8"], 150.0)
     target.evaluate(THETA_S0, [0])                       # warm-up

@@ -48,14 +48,29 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from controller.thetas import load_theta, shipped_theta_path
+from dbc.errors import SpecError
+from learner.diagnostics import chain_diagnostics, trace_plot
 from learner.logwindows import (
-    DT_TICK_S, LoggedRun, RunWindows, Window, cut_windows, group_logs, read_run,
+    DT_TICK_S,
+    LoggedRun,
+    RunWindows,
+    Window,
+    cut_windows,
+    group_logs,
+    read_run,
 )
+from learner.parallel import run_chains
+from learner.reward import RewardSettings, RolloutTarget
 from learner.train import (
-    NORMALISATION, SELECT_SEEDS, check_mh_settings, check_training_winds, save_chains,
+    NORMALISATION,
+    SELECT_SEEDS,
+    check_mh_settings,
+    check_training_winds,
+    save_chains,
     select_chain,
 )
-from dbc.errors import SpecError
+from plant_emulator.params import PlantParams
 
 if TYPE_CHECKING:
     from learner.mh import Chain
@@ -141,7 +156,6 @@ def _write_atomic(path: Path, data: bytes) -> None:
 
 def load_input_theta(spec: str) -> tuple[np.ndarray, dict, str]:
     """(theta, its file's document, where it came from) for a theta file or ``rlmcmc``."""
-    from controller.policies import load_theta, shipped_theta_path
 
     path = shipped_theta_path() if spec == "rlmcmc" else Path(spec)
     theta, doc = load_theta(path)
@@ -216,10 +230,6 @@ def _guard(target: RolloutTarget, theta0: np.ndarray, candidate: np.ndarray) -> 
 
 def relearn(cfg: RelearnConfig) -> dict:
     """Relearn theta on the windows of cfg.logs; write OUT and the report; return the report."""
-    from learner.diagnostics import chain_diagnostics
-    from learner.parallel import run_chains
-    from learner.reward import RewardSettings, RolloutTarget
-    from plant_emulator.params import PlantParams
 
     _check(cfg)
     theta0, doc0, parent = load_input_theta(cfg.theta)
@@ -319,7 +329,6 @@ def _run_summary(index: int, run: LoggedRun, cut: RunWindows) -> dict:
 def _write_report(report_dir: Path, report: dict, chains: list[Chain], theta0: np.ndarray,
                   cut: list[RunWindows], runs: list[LoggedRun]) -> None:
     """report.json, chains.npz, trace.png and windows.png into report_dir (each atomically)."""
-    from learner.diagnostics import trace_plot
 
     buf = io.BytesIO()
     save_chains(buf, chains, theta0)

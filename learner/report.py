@@ -18,7 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.policies import THETA_S0
+from controller.thetas import DATA_DIR, load_theta
+from dbc.errors import SpecError
 from learner.evaluate import Case, evaluate
+from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w
 
 BASELINES = ("mppt1", "mppt2", "kw2")
 PAPER = {"dryden_eff_rlmcmc": 0.89, "dryden_eff_mppt": 0.78,
@@ -27,8 +31,6 @@ PAPER = {"dryden_eff_rlmcmc": 0.89, "dryden_eff_mppt": 0.78,
 
 
 def _load_thetas(theta_dir: Path, extra: dict[str, str]) -> dict[str, list[float]]:
-    from controller.policies import THETA_S0, load_theta
-
     thetas = {"S0": [float(x) for x in THETA_S0]}
     for s in ("S1", "S2", "S3"):
         p = theta_dir / f"theta_{s}.json"
@@ -87,7 +89,6 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
     """Run the protocol and write report.md, results.json and the PNGs into ``out``.
 
     The keyword-only overrides (shorter winds, fewer seeds) exist for the tests."""
-    from controller.policies import DATA_DIR
 
     t_start = time.perf_counter()
     out = Path(out)
@@ -95,16 +96,10 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
     theta_dir = Path(theta_dir) if theta_dir else DATA_DIR
     thetas = _load_thetas(theta_dir, extra or {})
     if "S2" not in thetas:
-        from dbc.errors import SpecError
-
         raise SpecError(f"no theta_S2.json in {theta_dir} (run `bench train --stage all` first)")
     shipped = "S3" if "S3" in thetas else "S2"  # for DATA_DIR what shipped_theta_path() picks
     thetas["rlmcmc"] = thetas[shipped]
-    try:
-        import controller.oracle  # noqa: F401
-        oracle_ok = oracle != "none"
-    except ImportError:
-        oracle_ok = False
+    oracle_ok = oracle != "none"
     runner = Runner(processes, progress, oracle_ok)
     dur = duration_s or (200.0 if quick else 600.0)
     seeds = seeds or ([1, 2, 3] if quick else list(range(1, 11)))
@@ -250,9 +245,6 @@ def _plt():
 
 
 def _plot_onset(path, names, res):
-    from plant_emulator.params import p_star_w
-    from plant_emulator.params import LAMBDA_STAR, PlantParams
-
     plt = _plt()
     p = PlantParams()
     fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
@@ -284,8 +276,6 @@ def _plot_onset(path, names, res):
 
 
 def _plot_dryden(path, traces):
-    from plant_emulator.params import p_star_w
-
     if not traces:
         return
     plt = _plt()

@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller.policies import rbf_policy
+from learner.simulator import Scenario
 from plant_emulator.noise import NoiseStream
 from plant_emulator.params import P_J, PlantParams, p_star_w
 
@@ -86,9 +88,6 @@ class RolloutTarget:
     def __init__(self, winds, duration_s: float, plant: PlantParams | None = None,
                  settings: RewardSettings | None = None, policy_factory=None, noise: bool = True,
                  initial: Sequence[tuple[float, float]] | None = None):
-        from learner.simulator import Scenario
-        from controller.policies import rbf_policy
-
         self.plant = plant or PlantParams()
         self.settings = settings or RewardSettings()
         self.policy_factory = policy_factory or (lambda th: rbf_policy(th, self.plant))

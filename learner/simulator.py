@@ -16,10 +16,19 @@ from numba import njit
 
 from controller.estimator import StateEstimator, estimator_step
 from controller.kernels import policy_step
-from controller.policies import ControllerSpec, Policy, parse_controller
+from controller.policies import Policy
+from controller.specs import ControllerSpec, parse_controller
 from dbc.errors import SpecError
 from plant_emulator.kernels import (
-    A_SIZE, S_IL, S_OMEGA, S_SIZE, advance, load_voltage, measure, realised_current, aero_torque,
+    A_SIZE,
+    S_IL,
+    S_OMEGA,
+    S_SIZE,
+    advance,
+    aero_torque,
+    load_voltage,
+    measure,
+    realised_current,
 )
 from plant_emulator.noise import NoiseStream
 from plant_emulator.params import P_CPSTAR, P_LB, P_R, P_RHO, PlantParams

@@ -19,10 +19,14 @@ from typing import BinaryIO
 
 import numpy as np
 
+from controller.policies import THETA_S0
+from dbc.errors import SpecError
 from learner.diagnostics import chain_diagnostics, trace_plot
 from learner.mh import POINT_ESTIMATE_LAST, Chain
 from learner.parallel import run_chains
 from learner.reward import RewardSettings, RolloutTarget
+from plant_emulator.params import PlantParams
+from plant_emulator.wind import parse_wind
 
 STAGE_WINDS = {
     1: (["step:8"], 150.0),
@@ -41,8 +45,6 @@ NORMALISATION = {  # how each reward's log J is scaled (written into every theta
 
 
 def theta_s0(policy: str = "paper") -> np.ndarray:
-    from controller.policies import THETA_S0
-
     return THETA_S0.copy() if policy == "paper" else expand_to_rich(THETA_S0)
 
 
@@ -56,7 +58,6 @@ def expand_to_rich(theta: np.ndarray) -> np.ndarray:
 
 def check_mh_settings(iterations: int | None, chains: int, step: float | None) -> None:
     """SpecError for MH settings a chain cannot run with (None: the stage's default)."""
-    from dbc.errors import SpecError
 
     if iterations is not None and iterations < POINT_ESTIMATE_LAST:
         raise SpecError(f"--iterations must be >= {POINT_ESTIMATE_LAST} (the point estimate is "
@@ -70,8 +71,6 @@ def check_mh_settings(iterations: int | None, chains: int, step: float | None) -
 def check_training_winds(winds: list[str]) -> None:
     """SpecError if any random wind (Dryden, Kaimal; a missing seed is seed 0) has a seed
     reserved for evaluation (< TRAINING_SEED_MIN); bad specs raise parse_wind's SpecError."""
-    from dbc.errors import SpecError
-    from plant_emulator.wind import parse_wind
 
     for w in winds:
         seed = getattr(parse_wind(w), "seed", None)
@@ -109,8 +108,6 @@ class StageConfig:
 
 
 def _make_target_factory(winds, duration, cfg: StageConfig):
-    from plant_emulator.params import PlantParams
-
     settings = RewardSettings(cfg.reward, cfg.q)
 
     def make():

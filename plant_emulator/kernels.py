@@ -13,8 +13,26 @@ import numpy as np
 from numba import njit
 
 from plant_emulator.params import (
-    CP_POLY, P_B, P_CPAMP, P_CPSTAR, P_E_K, P_IMAX, P_J, P_KT, P_LB, P_R, P_RD_K, P_RDC, P_RHO,
-    P_TAU, P_TSR, P_UFLOOR, P_VTRIP, P_WRESET, P_WTRIP, P_X_K,
+    CP_POLY,
+    P_B,
+    P_CPAMP,
+    P_CPSTAR,
+    P_E_K,
+    P_IMAX,
+    P_J,
+    P_KT,
+    P_LB,
+    P_R,
+    P_RD_K,
+    P_RDC,
+    P_RHO,
+    P_TAU,
+    P_TSR,
+    P_UFLOOR,
+    P_VTRIP,
+    P_WRESET,
+    P_WTRIP,
+    P_X_K,
 )
 
 # plant state layout

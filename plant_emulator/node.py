@@ -39,8 +39,14 @@ import numpy as np
 
 from dbc.bus import BusConfig
 from dbc.database import (
-    MODE_CONTROLLER, MODE_DONE, MODE_INIT, MODE_PROTECTION, MODE_SAFE_LAW, MODE_STOPPED,
-    TIMING_MODES, signal_range,
+    MODE_CONTROLLER,
+    MODE_DONE,
+    MODE_INIT,
+    MODE_PROTECTION,
+    MODE_SAFE_LAW,
+    MODE_STOPPED,
+    TIMING_MODES,
+    signal_range,
 )
 from dbc.node import Node, wait_until
 from dbc.ticks import low16

@@ -9,8 +9,24 @@ from __future__ import annotations
 import numpy as np
 
 from plant_emulator.kernels import (
-    A_EAERO, A_ECU, A_EELEC, A_EFRIC, A_ESTAR, A_MAXI, A_MAXV, A_MAXW, A_SIZE, F_CMD_TIMEOUT,
-    F_OVERSPEED, F_OVERVOLTAGE, S_FAULTS, S_IL, S_OMEGA, S_PROT, S_SIZE, advance,
+    A_EAERO,
+    A_ECU,
+    A_EELEC,
+    A_EFRIC,
+    A_ESTAR,
+    A_MAXI,
+    A_MAXV,
+    A_MAXW,
+    A_SIZE,
+    F_CMD_TIMEOUT,
+    F_OVERSPEED,
+    F_OVERVOLTAGE,
+    S_FAULTS,
+    S_IL,
+    S_OMEGA,
+    S_PROT,
+    S_SIZE,
+    advance,
     measure,
 )
 from plant_emulator.noise import NoiseStream

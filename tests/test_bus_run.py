@@ -15,10 +15,10 @@ import threading
 
 import pytest
 
-from dbc.bus import resolve_bus
 from bench.commands.run import BenchSpec, Fault, run_bench
-from learner.simulator import Scenario
 from controller.policies import THETA_S0
+from dbc.bus import resolve_bus
+from learner.simulator import Scenario
 
 ENERGY_KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "energy_error_J", "ke_end_J",
                "max_current_A", "max_voltage_V", "max_omega_rad_s", "efficiency_aero",
@@ -209,11 +209,11 @@ def test_controller_holds_and_flags_when_measurements_go_stale(bus):
     import threading
     import time
 
-    from dbc.database import H_HOLDING, H_MEAS_STALE
-    from dbc.node import Node
     from controller.node import ControllerNode
     from controller.policies import kw2_policy
     from controller.runtime import ControllerRuntime
+    from dbc.database import H_HOLDING, H_MEAS_STALE
+    from dbc.node import Node
     from plant_emulator.params import PlantParams
 
     class FakePlant(Node):
@@ -289,9 +289,9 @@ def test_a_recorder_that_fell_behind_records_every_frame_before_it_closes(bus, t
     """Frames still queued when the run ends are drained into the MCAP (bounded to 1 s)."""
     import time
 
+    from bench.commands.run import make_recorder_node
     from dbc import mcap_reader
     from dbc.codec import Encoder
-    from bench.commands.run import make_recorder_node
 
     path = tmp_path / "slow.mcap"
     rec = make_recorder_node(bus, str(path), {"test": "slow recorder"})

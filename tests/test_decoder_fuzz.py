@@ -7,15 +7,15 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dbc.bus import resolve_bus
-from dbc.codec import Decoder, Encoder
-from dbc.database import database
 from controller.node import ControllerNode
 from controller.policies import kw2_policy
 from controller.runtime import ControllerRuntime
+from dbc.bus import resolve_bus
+from dbc.codec import Decoder, Encoder
+from dbc.database import database
 from plant_emulator.node import PlantNode
-from plant_emulator.plant import Plant
 from plant_emulator.params import PlantParams
+from plant_emulator.plant import Plant
 
 KNOWN_IDS = [m.frame_id for m in database().messages]
 

@@ -143,7 +143,6 @@ def test_parallel_chains_are_bit_identical_for_the_same_seed():
 
 
 def test_rollouts_draw_fresh_sensor_noise():
-    from controller.policies import THETA_S0
 
     # a policy that runs the rotor (so the sensor noise matters); a fixture, not a result
     theta = np.array([16.6, 23.5, 24.2, 16.1, 11.3, 13.7, -3.2, 0.8, -4.8, -3.9, 10.0, 2.2])
@@ -174,7 +173,7 @@ def test_training_improves_log_j_over_theta_s0(reward):
 
 def test_bench_train_writes_theta_chains_and_diagnostics(tmp_path):
     from bench.cli import main
-    from controller.policies import load_theta
+    from controller.thetas import load_theta
 
     out = tmp_path / "t"
     rc = main(["train", "--stage", "1", "--iterations", "50", "--chains", "2", "--seed", "3",
@@ -203,8 +202,8 @@ def test_bench_train_rejects_bad_input(tmp_path, capsys):
 
 
 def test_stage3_refuses_evaluation_seeds():
-    from learner.train import check_training_winds
     from dbc.errors import SpecError
+    from learner.train import check_training_winds
 
     check_training_winds(["dryden:seed=1000", "kaimal:mean=8,ti=0.25,seed=1234", "step:8"])
     with pytest.raises(SpecError):

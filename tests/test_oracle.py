@@ -18,9 +18,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from learner.simulator import Scenario
 from controller.kernels import KIND_TABLE, TAB_T0
 from controller.oracle import DEFAULT_D_CURRENT, DEFAULT_D_OMEGA, solve_oracle
+from learner.simulator import Scenario
 from plant_emulator.kernels import aero_torque, load_voltage
 from plant_emulator.params import LAMBDA_STAR, PlantParams
 

@@ -8,12 +8,12 @@ import dataclasses
 import numpy as np
 import pytest
 
+from controller.policies import rbf_policy
+from controller.runtime import ControllerRuntime
 from learner.simulator import Scenario
 from plant_emulator.kernels import cp, load_voltage, short_circuit_current
 from plant_emulator.params import CP_STAR, LAMBDA_STAR, PlantParams, kw2_gain
 from plant_emulator.plant import Plant
-from controller.policies import rbf_policy
-from controller.runtime import ControllerRuntime
 
 
 def test_cp_polynomial_optimum():

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from controller.kernels import policy_step, rbf_output
-from controller.policies import (
-    THETA_S0, load_theta, mppt_policy, parse_controller, rbf_centers, rbf_policy, kw2_policy,
-)
+from controller.policies import THETA_S0, kw2_policy, mppt_policy, rbf_centers, rbf_policy
+from controller.specs import parse_controller
+from controller.thetas import load_theta
 from dbc.errors import SpecError
 from plant_emulator.params import kw2_gain
 

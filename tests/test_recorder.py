@@ -28,10 +28,15 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
-from dbc import mcap_reader
 from bench.recorder import McapRecorder, RecorderListener, record_bus
+from dbc import mcap_reader
 from dbc.mcap_format import (
-    TOPIC_RAW, message_schema, raw_frame_schema, rotated_files, rotated_path, topic_for,
+    TOPIC_RAW,
+    message_schema,
+    raw_frame_schema,
+    rotated_files,
+    rotated_path,
+    topic_for,
 )
 
 ROOT = Path(__file__).resolve().parents[1]

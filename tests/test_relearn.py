@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from dbc.database import MODE_PROTECTION
-from learner.simulator import Scenario
 from controller.policies import THETA_S0
+from dbc.database import MODE_PROTECTION
 from learner.logwindows import _full_ticks, cut_windows, denoise_wind, group_logs, read_run
+from learner.simulator import Scenario
 from plant_emulator.params import PlantParams
 
 WIND = "dryden:seed=1000"
@@ -30,8 +30,8 @@ FAST = ["--window", "20", "--iterations", "60", "--chains", "2", "--no-progress"
 
 @pytest.fixture(scope="module")
 def log(tmp_path_factory) -> Path:
-    from dbc.bus import resolve_bus
     from bench.commands.run import BenchSpec, Fault, run_bench
+    from dbc.bus import resolve_bus
 
     path = tmp_path_factory.mktemp("relearn") / "field.mcap"
     spec = BenchSpec(WIND, "rlmcmc", 60.0, lockstep_timeout_s=0.05, safe_wait_s=0.002)
@@ -112,9 +112,9 @@ def test_ticks_unwrap_past_16_bits_even_when_status_frames_are_lost():
 
 
 def test_rotated_and_cut_logs_give_the_same_windows(log, tmp_path):
+    from bench.recorder import McapRecorder
     from dbc.database import database
     from dbc.mcap_reader import read_metadata, read_raw, to_can_message
-    from bench.recorder import McapRecorder
 
     with McapRecorder(tmp_path / "rot.mcap", database(), read_metadata(log)["bench"],
                       rotate_bytes=400_000) as rec:
@@ -186,9 +186,9 @@ def test_guard_keeps_the_input_theta_when_the_candidate_is_worse(log, tmp_path, 
 
 @pytest.fixture(scope="module")
 def bad_logs(tmp_path_factory, log) -> dict[str, Path]:
+    from bench.recorder import McapRecorder
     from dbc.database import database
     from dbc.mcap_reader import read_raw, to_can_message
-    from bench.recorder import McapRecorder
 
     tmp_path = tmp_path_factory.mktemp("bad")
     (tmp_path / "text.mcap").write_text("not a log\n")

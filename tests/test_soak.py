@@ -11,11 +11,16 @@ import time
 
 import pytest
 
-from dbc.bus import resolve_bus
 from bench.commands.run import FAULT_ACTIONS, make_tick_watcher
 from bench.soak import (
-    Sample, baseline_s, command_accounting, fault_plan, resource_growth, soak,
+    Sample,
+    baseline_s,
+    command_accounting,
+    fault_plan,
+    resource_growth,
+    soak,
 )
+from dbc.bus import resolve_bus
 
 CLI_KEYS = ("sim_hours", "wall_s", "rss_growth_mb", "fd_growth", "commands_lost",
             "commands_double_applied", "energy_rel_diff_vs_offline", "faults_injected",

@@ -14,6 +14,10 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
+from dbc.ticks import unwrap_sequence
+
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("main", help="the README's main job: controllers on the bus",
@@ -27,7 +31,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def learned_controller() -> str:
     """rlmcmc when a trained theta is shipped, else kw2."""
-    from controller.policies import shipped_theta_path
+    from controller.thetas import shipped_theta_path
     from dbc.errors import SpecError
 
     try:
@@ -53,12 +57,9 @@ def summary_table(rows: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def sim_time_s(tick16: list[int], dt_s: float) -> "np.ndarray":
+def sim_time_s(tick16: list[int], dt_s: float) -> np.ndarray:
     """Simulated time [s] from the measurement frames' 16-bit tick counters, unwrapped."""
-    import numpy as np
-
-    steps = np.diff(np.asarray(tick16, dtype=np.int64)) % 65536
-    return np.concatenate(([tick16[0]], tick16[0] + np.cumsum(steps))) * dt_s
+    return unwrap_sequence(tick16) * dt_s
 
 
 def plot_logs(logs: dict[str, list[str]], wind: str, path: Path) -> Path:
@@ -67,7 +68,6 @@ def plot_logs(logs: dict[str, list[str]], wind: str, path: Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     from dbc.mcap_reader import read_decoded
     from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w
@@ -107,8 +107,8 @@ def plot_logs(logs: dict[str, list[str]], wind: str, path: Path) -> Path:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from dbc.bus import resolve_bus
     from bench.commands.run import BenchSpec, run_bench
+    from dbc.bus import resolve_bus
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -35,8 +35,8 @@ def add_subparser(subparsers) -> None:
 def run(args) -> int:
     from pathlib import Path
 
-    from learner.report import reproduce
     from dbc.errors import SpecError
+    from learner.report import reproduce
 
     extra = {}
     for item in args.extra:

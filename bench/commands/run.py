@@ -113,9 +113,9 @@ def make_controller_node(spec: BenchSpec, bus, scenario=None, policy=None):
 
 def make_recorder_node(bus, path: str, metadata: dict):
     """A Node around bench/recorder.py's McapRecorder (every raw frame + decoded channels)."""
+    from bench.recorder import McapRecorder, RecorderListener
     from dbc.database import database
     from dbc.node import Node
-    from bench.recorder import McapRecorder, RecorderListener
 
     class RecorderNode(Node):
         role = "recorder"
@@ -159,9 +159,9 @@ class Injector:
 
     @staticmethod
     def make(bus, faults: list[Fault], supervisor):
-        from dbc.node import Node
-
         import can
+
+        from dbc.node import Node
 
         class _Injector(Node):
             role = "injector"
@@ -621,8 +621,8 @@ def run_bench(spec: BenchSpec, bus, faults: list[Fault] | None = None, log: str 
 
 
 def run(args: argparse.Namespace) -> int:
+    from controller.specs import parse_controller
     from dbc.bus import resolve_bus
-    from controller.policies import parse_controller
 
     bus = resolve_bus(args.interface, args.channel)
     spec = BenchSpec(args.wind, args.controller, args.duration, args.plant, args.noise, args.seed,

@@ -46,10 +46,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dbc.bus import resolve_bus
     from bench.commands.common import print_metrics
     from bench.soak import soak, validate, writable_dir
     from bench.soak_report import TABLE_KEYS, write_outputs
+    from dbc.bus import resolve_bus
 
     bus = resolve_bus(args.interface, args.channel)
     threads = bus.node_threads(args.nodes)

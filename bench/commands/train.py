@@ -55,9 +55,9 @@ def run(args) -> int:
     import shutil
     from pathlib import Path
 
-    from controller.policies import DATA_DIR, load_theta
-    from learner.train import StageConfig, check_mh_settings, theta_s0, train_stage
+    from controller.thetas import DATA_DIR, load_theta
     from dbc.errors import SpecError
+    from learner.train import StageConfig, check_mh_settings, theta_s0, train_stage
 
     check_mh_settings(args.iterations, args.chains, args.step)
     out = Path(args.out)

@@ -1,0 +1,60 @@
+"""Controller specs of the command line (docs/cli.md): kw2 | mppt1 | mppt2 | oracle | rlmcmc |
+rbf:PATH.json. The oracle needs the whole wind in advance, so a spec resolves to a
+:class:`ControllerSpec` whose ``bind`` builds the policy for one run."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controller.oracle import oracle_policy
+from controller.policies import Policy, kw2_policy, mppt_policy, rbf_policy
+from controller.thetas import load_theta, shipped_theta_path
+from dbc.errors import SpecError
+from plant_emulator.params import PlantParams
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A parsed controller spec; ``bind`` makes the policy for one run (the oracle needs the wind)."""
+
+    spec: str
+
+    @property
+    def name(self) -> str:
+        return self.spec.split(":")[0]
+
+    def bind(self, plant: PlantParams, wind: np.ndarray | None = None) -> Policy:
+        """Policy for one run; ``wind`` (U_w [m/s] at every PLANT step, the whole run) is needed
+        only by the oracle."""
+        name = self.name
+        if name == "kw2":
+            return kw2_policy(plant)
+        if name == "mppt1":
+            return mppt_policy(0.02, "mppt1", plant)
+        if name == "mppt2":
+            return mppt_policy(0.01, "mppt2", plant)
+        if name == "oracle":
+            if wind is None:
+                raise SpecError("controller 'oracle' needs the whole wind in advance")
+            return oracle_policy(wind, plant)
+        path = shipped_theta_path() if name == "rlmcmc" else Path(self.spec[4:])
+        theta, doc = load_theta(path)
+        return rbf_policy(theta, plant, version=int(doc.get("version", 0)),
+                          name="rlmcmc" if name == "rlmcmc" else doc.get("policy", "rbf-paper"))
+
+
+def parse_controller(spec: str) -> ControllerSpec:
+    """Check a controller spec of cli.md; theta files are read (and checked) here already."""
+    spec = spec.strip()
+    if spec in ("kw2", "mppt1", "mppt2", "oracle"):
+        return ControllerSpec(spec)
+    if spec == "rlmcmc":
+        load_theta(shipped_theta_path())
+        return ControllerSpec(spec)
+    if spec.startswith("rbf:") and len(spec) > 4:
+        load_theta(spec[4:])
+        return ControllerSpec(spec)
+    raise SpecError(f"unknown controller '{spec}' (kw2, mppt1, mppt2, oracle, rlmcmc, rbf:PATH.json)")
