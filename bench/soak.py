@@ -145,7 +145,7 @@ def validate(hours: float, wind: str, controller: str, plant: str, threads: bool
                         f"has {avail_mb / 1024:.1f} GiB available")
     parse_wind(wind)
     parse_controller(controller)
-    PlantParams().with_knobs(plant)
+    PlantParams.from_knobs(plant)
 
 
 def _mem_available_mb() -> float | None:

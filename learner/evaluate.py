@@ -47,8 +47,8 @@ def run_case(case: Case):
     key = (case.wind, case.duration_s, case.seed, case.noise)
     sc = _SCEN_CACHE.get(key)
     if sc is None:
-        plant = PlantParams() if case.noise else PlantParams().without_noise()
-        sc = Scenario(case.wind, case.duration_s, plant, seed=case.seed)
+        sc = Scenario(case.wind, case.duration_s, PlantParams.from_knobs(noise=case.noise),
+                      seed=case.seed)
         _SCEN_CACHE.clear()
         _SCEN_CACHE[key] = sc
     res = sc.run(_policy(case.controller, sc.plant), record=case.record)

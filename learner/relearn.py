@@ -238,8 +238,7 @@ def relearn(cfg: RelearnConfig) -> dict:
     if version > MAX_VERSION:
         raise SpecError(f"theta {parent}: version {version0} + 1 does not fit the bus's 16-bit "
                         "ParamVersion")
-    plant = PlantParams().with_knobs(cfg.plant)
-    plant = plant if cfg.noise else plant.without_noise()
+    plant = PlantParams.from_knobs(cfg.plant, noise=cfg.noise)
     settings = RewardSettings(cfg.reward, cfg.q, count_ke=True)
     runs, cut, windows, warnings = _windows_of(cfg)
     logged = sorted({v for r in runs for v in r.param_versions})

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.policies import THETA_S0
-from controller.thetas import DATA_DIR, load_theta
+from controller.thetas import DATA_DIR, load_theta, shipped_stage
 from dbc.errors import SpecError
 from learner.evaluate import Case, evaluate
 from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w
@@ -28,6 +28,17 @@ BASELINES = ("mppt1", "mppt2", "kw2")
 PAPER = {"dryden_eff_rlmcmc": 0.89, "dryden_eff_mppt": 0.78,
          "ten_mean": {"rlmcmc": 7816, "mppt1": 28278, "mppt2": 23889},
          "ten_sd": {"rlmcmc": 732, "mppt1": 15309, "mppt2": 27411}}
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _shown(path: Path) -> str:
+    """A path as a report names it: relative to the repository when inside it (committed
+    reports never name a machine's absolute path), else as given."""
+    try:
+        return str(Path(path).resolve().relative_to(REPO_ROOT))
+    except ValueError:
+        return str(path)
 
 
 def _load_thetas(theta_dir: Path, extra: dict[str, str]) -> dict[str, list[float]]:
@@ -89,7 +100,6 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
     """Run the protocol and write report.md, results.json and the PNGs into ``out``.
 
     The keyword-only overrides (shorter winds, fewer seeds) exist for the tests."""
-
     t_start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -97,14 +107,14 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
     thetas = _load_thetas(theta_dir, extra or {})
     if "S2" not in thetas:
         raise SpecError(f"no theta_S2.json in {theta_dir} (run `bench train --stage all` first)")
-    shipped = "S3" if "S3" in thetas else "S2"  # for DATA_DIR what shipped_theta_path() picks
+    shipped = shipped_stage(thetas)
     thetas["rlmcmc"] = thetas[shipped]
     oracle_ok = oracle != "none"
     runner = Runner(processes, progress, oracle_ok)
     dur = duration_s or (200.0 if quick else 600.0)
     seeds = seeds or ([1, 2, 3] if quick else list(range(1, 11)))
     seed_noise = 1
-    results: dict = {"quick": quick, "theta_dir": str(theta_dir), "shipped": shipped,
+    results: dict = {"quick": quick, "theta_dir": _shown(theta_dir), "shipped": shipped,
                      "thetas": thetas, "duration_s": dur, "seeds": seeds,
                      "onset_s": onset_s}
 

@@ -111,8 +111,8 @@ def _make_target_factory(winds, duration, cfg: StageConfig):
     settings = RewardSettings(cfg.reward, cfg.q)
 
     def make():
-        plant = PlantParams() if cfg.noise else PlantParams().without_noise()
-        return RolloutTarget(winds, duration, plant, settings, noise=cfg.noise)
+        return RolloutTarget(winds, duration, PlantParams.from_knobs(noise=cfg.noise), settings,
+                             noise=cfg.noise)
 
     return make
 

@@ -101,6 +101,13 @@ class PlantParams:
         return n
 
     # ---- knobs --------------------------------------------------------------------------
+    @classmethod
+    def from_knobs(cls, knobs: str = "", noise: bool = True) -> "PlantParams":
+        """The plant of a run: nominal, with ``--plant`` knobs applied and, with ``noise`` False
+        (``--noise off``), every sensor noise set to 0. The one place these two inputs combine."""
+        plant = cls().with_knobs(knobs)
+        return plant if noise else plant.without_noise()
+
     def with_knobs(self, text: str) -> "PlantParams":
         """Apply ``--plant K=V,...`` (cp_amp, tsr_scale, friction, inertia, or any field name)."""
         if not text:

@@ -52,8 +52,7 @@ def add_scenario_args(parser: argparse.ArgumentParser, duration_default: float |
 
 
 def plant_from_args(args: argparse.Namespace) -> PlantParams:
-    plant = PlantParams().with_knobs(args.plant)
-    return plant if args.noise == "on" else plant.without_noise()
+    return PlantParams.from_knobs(args.plant, noise=args.noise == "on")
 
 
 def print_metrics(metrics: dict, as_json: bool, keys: tuple[str, ...] | None = None) -> None:

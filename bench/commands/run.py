@@ -66,8 +66,7 @@ class BenchSpec:
     def plant_params(self):
         from plant_emulator.params import PlantParams
 
-        p = PlantParams().with_knobs(self.plant)
-        return p if self.noise == "on" else p.without_noise()
+        return PlantParams.from_knobs(self.plant, noise=self.noise == "on")
 
     def scenario(self):
         from learner.simulator import Scenario
