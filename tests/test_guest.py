@@ -15,6 +15,7 @@ import pytest
 
 from bench import guest
 from bench.cli import main
+from bench.guest_image import module_load_order
 
 REPO = guest.REPO
 
@@ -36,14 +37,14 @@ def test_module_load_order_puts_dependencies_first(tmp_path: Path) -> None:
         "fscache": fake_module(tmp_path / "fscache.ko", "netfs"),
         "netfs": fake_module(tmp_path / "netfs.ko", ""),
     }
-    order = guest.module_load_order(modules, ["9p", "can_raw", "vcan"])
+    order = module_load_order(modules, ["9p", "can_raw", "vcan"])
     assert order == ["9pnet", "netfs", "fscache", "9p", "can", "can_raw", "can_dev", "vcan"]
 
 
 def test_module_load_order_names_a_missing_module(tmp_path: Path) -> None:
     modules = {"vcan": fake_module(tmp_path / "vcan.ko", "can-dev")}
     with pytest.raises(guest.GuestUnavailable, match="no module can_dev"):
-        guest.module_load_order(modules, ["vcan"])
+        module_load_order(modules, ["vcan"])
 
 
 def test_job_script_runs_the_command_in_the_repo_with_exactly_its_env(tmp_path: Path) -> None:
