@@ -27,7 +27,15 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from bench.guest_image import (
-    CACHE_DIR, JOB, MOUNTPOINT, REPO, STATUS, GuestImage, GuestUnavailable, prepare, say,
+    CACHE_DIR,
+    JOB,
+    MOUNTPOINT,
+    REPO,
+    STATUS,
+    GuestImage,
+    GuestUnavailable,
+    prepare,
+    say,
 )
 
 RUNS_DIR = CACHE_DIR / "runs"
