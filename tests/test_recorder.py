@@ -28,7 +28,8 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
-from bench.recorder import McapRecorder, RecorderListener, record_bus
+from bench.recorder import McapRecorder, RecorderListener
+from bench.recorder_process import record_bus
 from dbc import mcap_reader
 from dbc.mcap_format import (
     TOPIC_RAW,
