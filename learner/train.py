@@ -20,6 +20,7 @@ from typing import BinaryIO
 import numpy as np
 
 from controller.policies import THETA_S0
+from dbc.database import THETA_SIZES
 from dbc.errors import SpecError
 from learner.diagnostics import chain_diagnostics, trace_plot
 from learner.mh import POINT_ESTIMATE_LAST, Chain
@@ -37,7 +38,7 @@ STAGE_WINDS = {
 }
 TRAINING_SEED_MIN = 1000  # random winds with seeds below this are reserved for evaluation
 SELECT_SEEDS = (101, 102, 103)
-POLICY_NAMES = {"paper": "rbf-paper", "rich": "rbf-rich"}
+POLICY_NAMES = {name.removeprefix("rbf-"): name for name in THETA_SIZES}  # --policy paper|rich
 NORMALISATION = {  # how each reward's log J is scaled (written into every theta file)
     "paper": "s_t = (P_star - P_aero) / P_star(10 m/s), log J = -Q mean_t s_t^2",
     "energy": "log J = Q_E mean_t P_elec / P_star(10 m/s)",
