@@ -1,9 +1,9 @@
 """`bench soak`: a long lockstep run on the bus that looks for leaks and lost or doubled commands.
 
-:func:`soak` runs one :func:`bench.commands.run.run_bench` over ``hours`` of simulated time, with
-the plant's tick hook feeding a progress bar and a resource sampler, compares its energy with the
-offline simulator, and returns the ``--json`` object of cli.md (bench/soak_report.py writes the
-files). Decisions, where cli.md leaves them open:
+:func:`soak` runs one :func:`bench.orchestration.runner.run_bench` over ``hours`` of simulated
+time, with the plant's tick hook feeding a progress bar and a resource sampler, compares its
+energy with the offline simulator, and returns the ``--json`` object of docs/cli.md
+(bench/soak_report.py writes the files). Decisions, where docs/cli.md leaves them open:
 
 Run
     Lockstep only (realtime would measure the wall clock, not leaks). Defaults: wind
@@ -19,12 +19,14 @@ Resources
     last tick: per node process, VmRSS of /proc/PID/status [MiB, reported as ``_mb``] and the
     entries of /proc/PID/fd. With thread nodes every node is this one process (node ``bench``).
     With processes: this process (``supervisor``: fault injector, tick watcher) and each child
-    ``python -m bench.commands.run --node ROLE`` (``ROLE:PID``); a restarted controller is a new
-    series. Growth = last sample - baseline sample, per node alive at both; ``rss_growth_mb`` and
-    ``fd_growth`` are the largest over nodes. Baseline: the first sample at or after
-    ``min(1 h, max(10 % of the run, run - 1 h))``, i.e. hour 1 for runs of 2 h or more (cli.md),
-    the last hour for runs of 1.1 to 2 h, and after the first 10 % (warm-up) for shorter runs;
-    ``rss_growth_mb_per_h`` scales the growth to one hour for comparing short and long runs.
+    ``python -m bench.orchestration.child --node ROLE`` (the recorder's:
+    ``python -m bench.orchestration.recorder_child --node recorder``), as ``ROLE:PID``; a
+    restarted controller is a new series. Growth = last sample - baseline sample, per node alive
+    at both; ``rss_growth_mb`` and ``fd_growth`` are the largest over nodes. Baseline: the first
+    sample at or after ``min(1 h, max(10 % of the run, run - 1 h))``, i.e. hour 1 for runs of 2 h
+    or more (docs/cli.md), the last hour for runs of 1.1 to 2 h, and after the first 10 %
+    (warm-up) for shorter runs; ``rss_growth_mb_per_h`` scales the growth to one hour for
+    comparing short and long runs.
 
 Commands (lockstep: every tick is stepped once, by the command answering it or by a timeout)
     ``commands_lost``: timed-out ticks while a controller was alive, i.e. every tick of the
@@ -77,7 +79,8 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench.commands.run import BenchSpec, Fault, run_bench
+from bench.orchestration.runner import run_bench
+from bench.orchestration.spec import BenchSpec, Fault
 from controller.policies import THETA_S0
 from controller.specs import parse_controller
 from dbc.errors import SpecError
@@ -160,7 +163,7 @@ def _mem_available_mb() -> float | None:
 
 
 def fault_plan(profile: str, n_ticks: int, dt_s: float) -> list:
-    """The :class:`~bench.commands.run.Fault` list of a profile for a run of ``n_ticks``."""
+    """The :class:`~bench.orchestration.spec.Fault` list of a profile for a run of ``n_ticks``."""
 
     if profile not in PROFILES:
         raise SpecError(f"unknown fault profile '{profile}' ({', '.join(PROFILES)})")

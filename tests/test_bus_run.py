@@ -15,7 +15,8 @@ import threading
 
 import pytest
 
-from bench.commands.run import BenchSpec, Fault, run_bench
+from bench.orchestration.runner import run_bench
+from bench.orchestration.spec import BenchSpec, Fault
 from controller.policies import THETA_S0
 from dbc.bus import resolve_bus
 from learner.simulator import Scenario
@@ -271,11 +272,11 @@ def test_ctrl_c_stops_cleanly_with_partial_metrics():
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="no CPU affinity on this OS")
 def test_thread_nodes_share_one_cpu_and_the_callers_cpus_come_back(bus):
     """Threads on `virtual` share one GIL: they run on one CPU (no cross-core hand-offs)."""
-    from bench.commands.run import _OneCpu
+    from bench.orchestration.threads import OneCpu
 
     before = os.sched_getaffinity(0)
     seen = []
-    with _OneCpu() as cpu:
+    with OneCpu() as cpu:
         t = threading.Thread(target=lambda: seen.append(os.sched_getaffinity(0)))
         t.start()
         t.join()
@@ -289,7 +290,7 @@ def test_a_recorder_that_fell_behind_records_every_frame_before_it_closes(bus, t
     """Frames still queued when the run ends are drained into the MCAP (bounded to 1 s)."""
     import time
 
-    from bench.commands.run import make_recorder_node
+    from bench.orchestration.recorder_node import make_recorder_node
     from dbc import mcap_reader
     from dbc.codec import Encoder
 

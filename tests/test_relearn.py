@@ -30,7 +30,8 @@ FAST = ["--window", "20", "--iterations", "60", "--chains", "2", "--no-progress"
 
 @pytest.fixture(scope="module")
 def log(tmp_path_factory) -> Path:
-    from bench.commands.run import BenchSpec, Fault, run_bench
+    from bench.orchestration.runner import run_bench
+    from bench.orchestration.spec import BenchSpec, Fault
     from dbc.bus import resolve_bus
 
     path = tmp_path_factory.mktemp("relearn") / "field.mcap"

@@ -11,7 +11,8 @@ import time
 
 import pytest
 
-from bench.commands.run import FAULT_ACTIONS, make_tick_watcher
+from bench.orchestration.nodes import make_tick_watcher
+from bench.orchestration.spec import FAULT_ACTIONS
 from bench.soak import (
     Sample,
     baseline_s,

@@ -112,8 +112,12 @@ def accepts(entries: list[Entry], can_id: int, extended: bool) -> bool:
     return False
 
 
+CHILD_MODULES = {"bench.orchestration.child", "bench.orchestration.recorder_child"}
+
+
 def node_processes(parent: int) -> dict[str, int]:
-    """PIDs of the `python -m bench.commands.run --node ROLE` children of ``parent``, by role."""
+    """PIDs of the `python -m bench.orchestration.child --node ROLE` children of ``parent`` (the
+    recorder's: bench.orchestration.recorder_child), by role."""
     found: dict[str, int] = {}
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
@@ -125,7 +129,7 @@ def node_processes(parent: int) -> dict[str, int]:
             continue
         ppid = int(stat.rsplit(")", 1)[1].split()[1])
         args = [a.decode(errors="replace") for a in argv]
-        if ppid == parent and "bench.commands.run" in args and "--node" in args:
+        if ppid == parent and CHILD_MODULES & set(args) and "--node" in args:
             found[args[args.index("--node") + 1]] = int(entry)
     return found
 

@@ -1,0 +1,20 @@
+"""`bench run` as a library: one bus run of the plant, the controller and the recorder as nodes.
+
+spec.py           :class:`~bench.orchestration.spec.BenchSpec` (one run's inputs) and
+                  :class:`~bench.orchestration.spec.Fault` (fault injection at a plant tick).
+nodes.py          the plant and controller node factories, the fault injector and the tick
+                  watcher (a plant tick hook heard on the bus).
+recorder_node.py  the recorder as a node (bench/recorder.py's McapRecorder).
+threads.py        every node as a thread of this process on one CPU (python-can's `virtual` bus).
+processes.py      every node as its own OS process (SocketCAN or a real adapter).
+protocol.py       the pipe protocol between the process supervisor and its node processes.
+child.py          ``python -m bench.orchestration.child --node plant|controller``.
+recorder_child.py ``python -m bench.orchestration.recorder_child --node recorder``.
+runner.py         :func:`~bench.orchestration.runner.run_bench`: one run and its --json object
+                  (docs/cli.md).
+
+This package's __init__ imports none of its modules, and the recorder process has an entry module
+of its own: it loads only protocol.py and recorder_node.py (no numba, plant or controller).
+Measured here, the imports of a node process: 0.5 s for the recorder, 3 to 4 s for the plant or
+the controller (importing numba alone takes about a minute under qemu TCG, bench/vcan.py).
+"""

@@ -1,0 +1,113 @@
+"""Plant, controller and recorder as separate OS processes (SocketCAN or a real adapter).
+
+Each node process speaks the pipe protocol of bench/orchestration/protocol.py; the fault injector
+and the tick watcher run as threads of this process.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from bench.orchestration.nodes import Injector, make_tick_watcher
+from bench.orchestration.protocol import child_command, encode_conf, read_report, send_stop
+from bench.orchestration.spec import BenchSpec, Fault
+from dbc.bus import BusConfig
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+class ProcessSupervisor:
+    """Plant, controller and recorder as separate OS processes (SocketCAN or a real adapter)."""
+
+    def __init__(self, spec: BenchSpec, bus: BusConfig, log: str | None, metadata: dict,
+                 tick_hook: Callable[[int], None] | None = None, scenario=None):
+        """``scenario`` is not used: each node process builds its own from ``spec``."""
+        self.spec, self.bus, self.log, self.metadata = spec, bus, log, metadata
+        self.tick_hook = tick_hook
+        self.conf = encode_conf(spec, bus, log, metadata)
+        self.procs: list[tuple[str, object]] = []
+        self._lock = threading.Lock()
+
+    def _spawn(self, role: str):
+        env = dict(os.environ)
+        paths = [str(REPO)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])
+        env["PYTHONPATH"] = os.pathsep.join(paths)
+        proc = subprocess.Popen(child_command(role),
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env,
+                                start_new_session=True)
+        proc.stdin.write(self.conf + "\n")
+        proc.stdin.flush()
+        self.procs.append((role, proc))
+        line = proc.stdout.readline()  # blocks until READY (imports, JIT load, bus open)
+        if line.strip() != "READY":
+            raise RuntimeError(f"{role} process failed to start (exit {proc.poll()})")
+        return proc
+
+    def kill_controller(self) -> None:
+        with self._lock:
+            for role, proc in self.procs:
+                if role == "controller" and proc.poll() is None:
+                    proc.kill()
+                    proc.wait(5.0)
+
+    def restart_controller(self) -> None:
+        with self._lock:
+            self._spawn("controller")
+
+    def run(self, faults: list[Fault]) -> tuple[dict, list[dict], bool]:
+        interrupted = False
+        injector = watcher = None
+        try:
+            if self.tick_hook is not None:
+                watcher = make_tick_watcher(self.bus, self.tick_hook)
+                watch_thread = threading.Thread(target=watcher.run, daemon=True)
+                watch_thread.start()
+                watcher.started.wait(10.0)
+            self._spawn("controller")
+            if self.log:
+                self._spawn("recorder")
+            if faults:
+                injector = Injector(self.bus, faults, self)
+                inj_thread = threading.Thread(target=injector.run, daemon=True)
+                inj_thread.start()
+                injector.started.wait(10.0)
+            plant = self._spawn("plant")
+            plant_report = None
+            try:
+                plant_report = read_report(plant)  # returns when the plant ends
+            except KeyboardInterrupt:
+                interrupted = True
+                send_stop(plant)
+                plant_report = read_report(plant)
+        except KeyboardInterrupt:
+            interrupted = True
+            plant_report = None
+        time.sleep(0.05)
+        others = []
+        for role, proc in self.procs:
+            if role == "plant":
+                continue
+            if proc.poll() is not None and proc.returncode != 0:
+                continue  # killed (fault injection)
+            send_stop(proc)
+            rep = read_report(proc)
+            if rep:
+                others.append(rep)
+        for _, proc in self.procs:
+            try:
+                proc.wait(10.0)
+            except Exception:  # noqa: BLE001
+                proc.kill()
+        if injector is not None:
+            injector.stop()
+            inj_thread.join(5.0)
+            others.append(injector.report())
+        if watcher is not None:
+            watcher.stop()
+            watch_thread.join(5.0)
+        return plant_report or {}, others, interrupted

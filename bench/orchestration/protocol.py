@@ -1,0 +1,103 @@
+"""The pipe protocol between the process supervisor (processes.py) and its node processes.
+
+``python -m bench.orchestration.child --node plant|controller`` and
+``python -m bench.orchestration.recorder_child --node recorder`` (:data:`CHILD_MODULES`): one node
+as its own OS process. No multiprocessing, so `python -m bench` is never re-executed: the parent
+writes one JSON line (spec, bus, log, metadata); the child answers ``READY`` once its bus is
+open, runs until its main() returns or stdin closes / says STOP, then writes one line
+``REPORT <json>``. SIGINT is ignored: the supervisor stops children through stdin.
+
+The recorder has an entry module of its own so that its process loads no numba, plant or
+controller (this module and recorder_node.py only).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import signal
+import sys
+import threading
+from collections.abc import Callable
+
+from dbc.bus import BusConfig
+from dbc.node import Node
+
+CHILD_MODULES = {"plant": "bench.orchestration.child",
+                 "controller": "bench.orchestration.child",
+                 "recorder": "bench.orchestration.recorder_child"}
+
+
+# ---- parent side -------------------------------------------------------------------------------
+
+def child_command(role: str) -> list[str]:
+    """The argv of the node process of ``role``."""
+    return [sys.executable, "-m", CHILD_MODULES[role], "--node", role]
+
+
+def encode_conf(spec, bus: BusConfig, log: str | None, metadata: dict) -> str:
+    """The JSON line the parent writes first (``spec``: a BenchSpec)."""
+    return json.dumps({"spec": dataclasses.asdict(spec),
+                       "bus": {"interface": bus.interface, "channel": bus.channel,
+                               "source": bus.source, "kwargs": bus.kwargs},
+                       "log": log, "metadata": metadata}, default=str)
+
+
+def read_report(proc) -> dict | None:
+    """The child's ``REPORT`` object (reads its stdout to the end), or None."""
+    try:
+        for line in proc.stdout:
+            if line.startswith("REPORT "):
+                return json.loads(line[7:])
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def send_stop(proc) -> None:
+    """Ask the child to stop: ``STOP`` and end of stdin."""
+    try:
+        proc.stdin.write("STOP\n")
+        proc.stdin.close()
+    except (OSError, ValueError):
+        pass
+
+
+# ---- child side --------------------------------------------------------------------------------
+
+def node_role(argv: list[str], roles: tuple[str, ...], module: str) -> str:
+    """ROLE of ``--node ROLE`` (one of ``roles``); exits with the usage line otherwise."""
+    if len(argv) == 2 and argv[0] == "--node" and argv[1] in roles:
+        return argv[1]
+    raise SystemExit(f"usage: python -m {module} --node {'|'.join(roles)}")
+
+
+def serve(build: Callable[[dict, BusConfig], Node]) -> int:
+    """The child's side of the protocol: ``build(conf, bus)`` makes the node; returns 0."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    conf = json.loads(sys.stdin.readline())
+    b = conf["bus"]
+    bus = BusConfig(b["interface"], b["channel"], b["source"], kwargs=b.get("kwargs", {}))
+    out = sys.stdout
+    sys.stdout = sys.stderr  # nothing but the protocol on the pipe
+    node = build(conf, bus)
+
+    def watch_stdin():
+        for line in sys.stdin:
+            if line.strip() == "STOP":
+                break
+        node.stop()
+
+    node.start()
+    node.started.set()
+    threading.Thread(target=watch_stdin, daemon=True).start()
+    out.write("READY\n")
+    out.flush()
+    try:
+        node.main()
+    finally:
+        node.stopping.set()
+        node.close()
+    out.write("REPORT " + json.dumps(node.report(), default=float) + "\n")
+    out.flush()
+    return 0

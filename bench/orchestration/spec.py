@@ -1,0 +1,47 @@
+"""One bus run's inputs (:class:`BenchSpec`) and its fault plan (:class:`Fault`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from learner.simulator import Scenario
+from plant_emulator.params import PlantParams
+
+SUPERVISOR_ACTIONS = ("kill_controller", "restart_controller")
+FAULT_ACTIONS = ("kill_controller", "restart_controller", "corrupt_crc", "bad_dlc", "unknown_id",
+                 "out_of_range", "replay", "flood", "corrupt_meas", "param_block")
+
+
+@dataclass(frozen=True)
+class BenchSpec:
+    """One bus run's inputs (picklable: processes rebuild their node from it)."""
+
+    wind: str
+    controller: str
+    duration_s: float
+    plant: str = ""
+    noise: str = "on"
+    seed: int = 0
+    mode: str = "lockstep"
+    lockstep_timeout_s: float = 0.25
+    safe_wait_s: float = 0.01
+
+    def plant_params(self) -> PlantParams:
+        return PlantParams.from_knobs(self.plant, noise=self.noise == "on")
+
+    def scenario(self) -> Scenario:
+        return Scenario(self.wind, self.duration_s, self.plant_params(), seed=self.seed)
+
+
+@dataclass(frozen=True)
+class Fault:
+    """Fault injection: ``action`` (one of FAULT_ACTIONS) when the plant reports ``tick``."""
+
+    tick: int
+    action: str
+    count: int = 1
+    payload: tuple = ()  # param_block: (version, theta values, crc32 override or None)
+
+    def __post_init__(self):
+        if self.action not in FAULT_ACTIONS:
+            raise ValueError(f"unknown fault action {self.action}")
