@@ -10,7 +10,7 @@ from pathlib import Path
 
 from bench.soak import Sample
 
-# the figures cli.md requires, in the order the table and summary.md show them
+# the figures docs/cli.md requires, in the order the table and summary.md show them
 CLI_KEYS = ("sim_hours", "wall_s", "rss_growth_mb", "fd_growth", "commands_lost",
             "commands_double_applied", "energy_rel_diff_vs_offline", "faults_injected",
             "faults_recovered")

@@ -1,4 +1,4 @@
-"""`bench simulate`: one offline run of a controller on a wind (plant-model.md metrics)."""
+"""`bench simulate`: one offline run of a controller on a wind (docs/plant-model.md metrics)."""
 
 from __future__ import annotations
 

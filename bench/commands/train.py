@@ -51,50 +51,26 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args) -> int:
-    import json
-    import shutil
     from pathlib import Path
 
-    from controller.thetas import DATA_DIR, load_theta
-    from dbc.errors import SpecError
-    from learner.train import StageConfig, check_mh_settings, theta_s0, train_stage
+    from learner.train import check_mh_settings
+    from learner.train_stages import TrainPlan, train_stages
 
     check_mh_settings(args.iterations, args.chains, args.step)
     out = Path(args.out)
-    stages = [1, 2, 3] if args.stage == "all" else [int(args.stage)]
-    command = "bench train " + _argv_of(args)
-    theta = None
-    if args.init:
-        theta, _ = load_theta(args.init)
-    for stage in stages:
-        if theta is None:
-            if stage == 1:
-                theta = theta_s0(args.policy)
-            else:
-                prev = out / f"theta_S{stage - 1}.json"
-                if not prev.exists():
-                    prev = DATA_DIR / f"theta_S{stage - 1}.json"
-                if not prev.exists():
-                    raise SpecError(f"stage {stage} starts from theta_S{stage - 1}: none in {out} "
-                                    f"or {DATA_DIR} (run stage {stage - 1} first or give --init)")
-                theta, _ = load_theta(prev)
-        iters = args.iterations or (300 if stage == 3 else 400)
-        step = args.step or (0.5 if stage == 3 else 1.0)
-        cfg = StageConfig(stage, iterations=iters, chains=args.chains, seed=args.seed,
-                          policy=args.policy, reward=args.reward, q=args.q,
-                          adaptive=args.adaptive, step=step, rehearse=args.rehearse,
-                          winds=args.wind, duration_s=args.duration, noise=args.noise == "on",
-                          processes=args.processes, progress=not args.no_progress,
-                          command=command)
-        doc = train_stage(cfg, theta, out)
-        theta = doc["theta"]
-        diag = json.loads((out / f"diagnostics_S{stage}.json").read_text())
-        print(f"S{stage}: log J {doc['log_J_theta0']:.4g} -> {doc['log_J']:.4g}, acceptance "
+    stages = (1, 2, 3) if args.stage == "all" else (int(args.stage),)
+    plan = TrainPlan(stages, out, iterations=args.iterations, chains=args.chains,
+                     seed=args.seed, policy=args.policy, reward=args.reward, q=args.q,
+                     step=args.step, adaptive=args.adaptive, rehearse=args.rehearse,
+                     winds=args.wind, duration_s=args.duration, noise=args.noise == "on",
+                     processes=args.processes, progress=not args.no_progress,
+                     command="bench train " + _argv_of(args), init=args.init, ship=args.ship)
+    for done in train_stages(plan):
+        doc, diag = done.doc, done.diagnostics
+        print(f"S{done.stage}: log J {doc['log_J_theta0']:.4g} -> {doc['log_J']:.4g}, acceptance "
               + " ".join(f"{a:.2f}" for a in doc["acceptance_all"])
               + f", {diag['iterations_per_s']:.1f} it/s, R-hat max {diag.get('rhat_max') or 0:.2f}"
-              + f" -> {out / f'theta_S{stage}.json'}")
-        if args.ship:
-            shutil.copy(out / f"theta_S{stage}.json", DATA_DIR / f"theta_S{stage}.json")
+              + f" -> {done.theta_path}")
     return 0
 
 

@@ -1,0 +1,73 @@
+"""The virtual SocketCAN buses of `bench vcan`: bring one up, run the vcan tests where SocketCAN is.
+
+:func:`bring_up` creates and raises one vcan interface on this host's kernel; :func:`run_tests`
+runs the tests marked `vcan` on the host when vcan0 works there, else inside the qemu guest of
+`bench vm` (bench/guest.py), else on the host where each is reported as skipped with the reason.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import subprocess
+import sys
+from collections.abc import Sequence
+
+from bench import guest
+
+VCAN_TESTS = "tests/vcan"
+GUEST_SUGGESTION = ("run SocketCAN work in a qemu guest instead: bench vm -- COMMAND "
+                    "(or bench vcan test)")
+# The numba kernels the vcan tests' `bench simulate` and `bench run` processes load (plant,
+# estimator, policies): compiled on the host with the guest's numba settings first, so the guest
+# loads them from the cache instead of compiling them under TCG. stdout is dropped (one metrics
+# object each), stderr is kept.
+PREWARM_RUNS = (
+    "simulate --wind dryden:seed=1 --controller kw2 --duration 1 --json",
+    "run --interface virtual --wind dryden:seed=1 --controller kw2 --duration 1 --json",
+)
+
+
+def prewarm_commands() -> list[str]:
+    """`bench vm --prewarm` commands (shell lines) for the vcan tests."""
+    python = shlex.quote(sys.executable)
+    return [shlex.join(["sh", "-c", f"{python} -m bench {args} >/dev/null"])
+            for args in PREWARM_RUNS]
+
+
+def _ip(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["ip", *args], capture_output=True, text=True)
+
+
+def bring_up(channel: str) -> str | None:
+    """Create ``channel`` if absent and set it up; the error line, or None."""
+    if not os.path.exists(f"/sys/class/net/{channel}"):
+        subprocess.run(["modprobe", "vcan"], capture_output=True)  # may be built in
+        added = _ip("link", "add", "dev", channel, "type", "vcan")
+        if added.returncode != 0:
+            return f"cannot create {channel} ({added.stderr.strip()}); {GUEST_SUGGESTION}"
+    raised = _ip("link", "set", "up", channel)
+    if raised.returncode != 0:
+        return f"cannot bring {channel} up: {raised.stderr.strip()}"
+    return None
+
+
+def pytest_command(args: Sequence[str]) -> list[str]:
+    """The pytest argv of the vcan tests, with ``args`` appended."""
+    # --confcutdir: only tests/vcan/conftest.py, not the numba-heavy fixtures of tests/conftest.py
+    # (importing numba alone takes about a minute under qemu TCG).
+    return [sys.executable, "-m", "pytest", "--confcutdir", VCAN_TESTS, "-m", "vcan", VCAN_TESTS,
+            *args]
+
+
+def run_tests(extra: Sequence[str]) -> int:
+    """pytest's exit status, wherever the tests could run (a line on stderr when not the host)."""
+    problem = guest.socketcan_problem("vcan0")
+    if problem is None:
+        return subprocess.run(pytest_command(extra), cwd=guest.REPO).returncode
+    sys.stderr.write(f"bench vcan: host SocketCAN unusable ({problem}); using the qemu guest\n")
+    try:
+        return guest.run(pytest_command(extra), prewarm_commands=prewarm_commands())
+    except guest.GuestUnavailable as exc:
+        sys.stderr.write(f"bench vcan: no guest either ({exc}); the vcan tests will skip\n")
+        return subprocess.run(pytest_command(extra), cwd=guest.REPO).returncode
