@@ -8,7 +8,7 @@ import json
 from dataclasses import astuple, fields
 from pathlib import Path
 
-from bench.soak import Sample
+from bench.soak_resources import Sample
 
 # the figures docs/cli.md requires, in the order the table and summary.md show them
 CLI_KEYS = ("sim_hours", "wall_s", "rss_growth_mb", "fd_growth", "commands_lost",

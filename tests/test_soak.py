@@ -13,14 +13,9 @@ import pytest
 
 from bench.orchestration.nodes import make_tick_watcher
 from bench.orchestration.spec import FAULT_ACTIONS
-from bench.soak import (
-    Sample,
-    baseline_s,
-    command_accounting,
-    fault_plan,
-    resource_growth,
-    soak,
-)
+from bench.soak import soak
+from bench.soak_faults import command_accounting, fault_plan
+from bench.soak_resources import Sample, baseline_s, resource_growth
 from dbc.bus import resolve_bus
 
 CLI_KEYS = ("sim_hours", "wall_s", "rss_growth_mb", "fd_growth", "commands_lost",

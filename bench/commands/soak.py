@@ -16,7 +16,7 @@ from bench.commands.common import positive_number, positive_seconds
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    from bench.soak import PROFILES
+    from bench.soak_faults import PROFILES
 
     parser = subparsers.add_parser("soak", help="long lockstep bus run: leaks, lost commands",
                                    description=__doc__)
