@@ -1,6 +1,6 @@
 """Evaluate controllers on many (wind, duration, seed) cases in parallel processes, with progress.
 
-A case is (wind spec, duration_s, controller, noise seed); a controller is a spec string of cli.md
+A case is (wind spec, duration_s, controller, noise seed); a controller is a spec string of docs/cli.md
 (kw2, mppt1, mppt2, oracle, rlmcmc, rbf:PATH.json) or a theta (list/array) of the paper or rich
 policy. Results are the metrics dicts of :meth:`learner.simulator.Scenario.run`, in case order.
 """

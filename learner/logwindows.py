@@ -20,7 +20,7 @@ Decisions:
   SAFE_LAW or PROTECTION, and no fault bit (overspeed, overvoltage) latches inside it; the others
   are skipped with their reasons counted, and the tail shorter than one window is unused.
 - Wind: the logged U_w is the anemometer reading, true wind + N(0, sd) + the 0.01 m/s quantum
-  (plant-model.md: sd = 0.2 m/s; 0 when the log's metadata says noise off), every 10 ms.
+  (docs/plant-model.md: sd = 0.2 m/s; 0 when the log's metadata says noise off), every 10 ms.
   Training rollouts add their own sensor noise, so it is removed first (:func:`denoise_wind`,
   default ``spectral``: the noise's power is subtracted from the Welch spectrum, the wind's own
   gust spectrum kept), per contiguous stretch of ticks, then linearly interpolated to the 1 ms
@@ -172,7 +172,7 @@ class LoggedRun:
 
     @property
     def noise_sd_m_s(self) -> float:
-        """The anemometer noise of the logged run [m/s] (plant-model.md; 0 if logged noise off)."""
+        """The anemometer noise of the logged run [m/s] (docs/plant-model.md; 0 if logged noise off)."""
 
         return 0.0 if self.metadata.get("noise") == "off" else PlantParams().noise.u_w_m_s
 

@@ -1,4 +1,4 @@
-"""`bench reproduce`: the evaluation protocol of controllers-and-learning.md, as report.md,
+"""`bench reproduce`: the evaluation protocol of docs/learning.md, as report.md,
 PNG figures and results.json.
 
 Sections: (1) step 10 m/s onset, rlmcmc(theta_S2) vs mppt1 vs kw2 vs oracle; (2) the paper's

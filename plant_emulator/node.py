@@ -4,7 +4,7 @@ Per control tick k (10 ms of simulated time, 10 plant steps of 1 ms inside ``Pla
 publishes PlantMeasA, PlantMeasB (the noisy, quantised z_k, saturated to the DBC ranges) and
 PlantStatus (mode, faults, tick k), then advances the plant one period with the command it holds.
 
-Timing modes (bus.md):
+Timing modes (docs/bus.md):
 
 * lockstep: after publishing z_k the node waits (wall clock, at most ``timeout_s``) for a valid
   CtrlCommand whose TickEcho is k; then it steps (in the Notifier thread that received the
@@ -26,7 +26,7 @@ PlantStatus.Faults and reports PlantMode SAFE_LAW; the first valid command answe
 tick (lockstep) or newer than the last applied one (realtime) resumes the controller's commands
 and clears the bit (the run's fault list keeps ``command_timeout``). In lockstep safe mode the
 node waits only ``safe_wait_s`` per tick until any valid command shows the controller is back.
-The protection of plant-model.md (overspeed, I_max and I_sc clamps) runs inside Plant.step.
+The protection of docs/plant-model.md (overspeed, I_max and I_sc clamps) runs inside Plant.step.
 """
 
 from __future__ import annotations
@@ -379,5 +379,5 @@ class DurationHistogram:
 
 
 def _clip(v: float, lim: tuple[float, float]) -> float:
-    """A sensor saturates at its bus range (never happens within plant-model.md limits)."""
+    """A sensor saturates at its bus range (never happens within docs/plant-model.md limits)."""
     return lim[0] if v < lim[0] else lim[1] if v > lim[1] else float(v)

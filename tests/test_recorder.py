@@ -1,4 +1,4 @@
-"""MCAP recorder and reader (bench/recorder.py, dbc/mcap_reader.py) against ../shared/spec/bus.md, Logs.
+"""MCAP recorder and reader (bench/recorder.py, dbc/mcap_reader.py) against docs/bus.md, Logs.
 
 Frames travel over python-can's `virtual` bus (one sender Bus, one recorder Bus with a Notifier);
 the files are checked with mcap's own reader, decoded channels against cantools run independently.
