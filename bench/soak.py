@@ -125,7 +125,8 @@ def _mem_available_mb() -> float | None:
 
 def soak(hours: float, bus, wind: str = "dryden:seed=1", controller: str = "rlmcmc",
          faults: str = "none", seed: int = 1, noise: str = "on", plant: str = "",
-         lockstep_timeout_s: float = 0.25, nodes: str = "auto", progress: bool = True) -> dict:
+         lockstep_timeout_s: float = 0.25, nodes: str = "auto", progress: bool = True,
+         key_file: str | None = None) -> dict:
     """Run the soak; returns the ``bench soak --json`` object (plus ``samples``, a list of
     :class:`Sample`, which the report writes to resources.csv and takes out of the JSON)."""
 
@@ -133,7 +134,7 @@ def soak(hours: float, bus, wind: str = "dryden:seed=1", controller: str = "rlmc
     threads = bus.node_threads(nodes)
     validate(hours, wind, controller, plant, threads)
     spec = BenchSpec(wind, controller, hours * 3600.0, plant, noise, seed, "lockstep",
-                     lockstep_timeout_s=lockstep_timeout_s)
+                     lockstep_timeout_s=lockstep_timeout_s, key_file=key_file)
     dt = spec.plant_params().dt_control_s
     scenario = spec.scenario()
     n_ticks = scenario.n_ticks

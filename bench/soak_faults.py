@@ -132,7 +132,7 @@ def fault_recovery(result: dict, plan: list) -> dict:
         seen = sum(r.get("frames_rejected_by_reason", {}).get(reason, 0)
                    for r in _node_reports(result, role) for reason in reasons)
         rejected += min(n, seen)
-    blocks = sum(r.get("param_rejects", {}).get("block_crc", 0)
+    blocks = sum(r.get("param_rejects", {}).get("bad_crc", 0)
                  for r in _node_reports(result, "controller"))
     return {"controller_kills": sum(f.count for f in plan if f.action == "kill_controller"),
             "controller_kills_recovered": min(recovered, plant["safe_law_exits"]),

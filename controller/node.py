@@ -6,12 +6,15 @@ CtrlCommand (I_L_ref, TickEcho = the tick) and, every ``status_every`` ticks (10
 (estimated dU_w/dt and d omega_r/dt, policy id, parameter version, health). It stops when the
 plant reports PlantMode DONE.
 
-Parameter transfer: ParamHeader + ParamData frames are assembled by
-:class:`dbc.paramblock.ParamAssembler` (sequence, CRC-32, version > running version, bounds); a
-whole valid block becomes the policy (``ControllerRuntime.set_policy``) just before the next
-control step, in the same thread, so never during one. A rejected block leaves the running theta
-untouched and sets the PARAM_REJECTED health bit until the next accepted block; CtrlStatus always
-reports the version that runs.
+Parameter transfer: ParamHeader [+ ParamFresh] + ParamData [+ ParamAuth] frames are assembled by
+:class:`dbc.paramblock.ParamAssembler` (sequence, CRC-32, with a key the HMAC tag, version >
+running version and freshness > the highest ever accepted, bounds and
+:func:`controller.policies.rbf_policy`'s own check); a whole valid block becomes the policy
+(``ControllerRuntime.set_policy``) just before the next control step, in the same thread, so never
+during one. A rejected block leaves the running theta untouched, is counted by reason
+(``param_rejects``) and sets the PARAM_REJECTED health bit until the next accepted block;
+CtrlStatus always reports the version that runs. Without a key (``auth`` None) blocks are accepted
+on CRC alone, and the node says so in one line on stderr when it starts (once per process).
 
 Stale measurements (realtime plants only, PlantStatus.TimingMode = 0): when no complete
 measurement arrived for ``stale_s`` (50 ms) of wall clock the node holds its last output, repeats
@@ -21,6 +24,7 @@ complete tick clears them. In lockstep, simulated time stops with the plant, so 
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 
@@ -28,6 +32,7 @@ import numpy as np
 
 from controller.policies import rbf_policy
 from controller.runtime import ControllerRuntime
+from dbc.auth import KEY_ENV, ControllerAuth
 from dbc.bus import BusConfig
 from dbc.database import (
     H_EST_SATURATED,
@@ -36,6 +41,7 @@ from dbc.database import (
     H_PARAM_LOADING,
     H_PARAM_REJECTED,
     MODE_DONE,
+    PARAM_MESSAGES,
     TIMING_MODES,
     signal_range,
 )
@@ -44,19 +50,25 @@ from dbc.node import Node
 from dbc.paramblock import ParamAssembler
 from dbc.ticks import low16
 
+NO_KEY_NOTICE = (f"controller: no parameter key (--key-file or {KEY_ENV}): parameter blocks are "
+                 "accepted on CRC-32 alone, unauthenticated")
+_noticed: set[str] = set()  # notices already printed by this process
+
 
 class ControllerNode(Node):
     role = "controller"
-    consumes = frozenset({"PlantMeasA", "PlantMeasB", "PlantStatus", "ParamHeader", "ParamData"})
+    consumes = frozenset({"PlantMeasA", "PlantMeasB", "PlantStatus", *PARAM_MESSAGES})
 
     def __init__(self, bus: BusConfig, runtime: ControllerRuntime, status_every: int = 10,
-                 stale_s: float = 0.05):
+                 stale_s: float = 0.05, auth: ControllerAuth | None = None):
         super().__init__(bus)
         self.runtime = runtime
         self.status_every = status_every
         self.stale_s = stale_s
-        self.assembler = ParamAssembler()
+        self.assembler = ParamAssembler(auth, check=self._theta_refused)
+        self._param_lock = threading.Lock()  # the assembler: frames (Notifier) and expiry (main)
         self._pending_block = None
+        self.param_applied_ticks: list[int] = []
         self._a = (-1, 0.0, 0.0)
         self._b = (-1, 0.0, 0.0)
         self._z = np.zeros(4)
@@ -74,6 +86,20 @@ class ControllerNode(Node):
         self._rate_lim = signal_range("CtrlStatus", "dU_w_dt")
         self._warm_up()
 
+    def _theta_refused(self, theta) -> str | None:
+        """Why the policy refuses a theta (controller.policies.rbf_policy), or None."""
+        try:
+            rbf_policy(np.asarray(theta, dtype=float), self.runtime.plant)
+        except SpecError as exc:
+            return str(exc)
+        return None
+
+    def start(self) -> None:
+        super().start()
+        if self.assembler.auth is None and NO_KEY_NOTICE not in _noticed:
+            _noticed.add(NO_KEY_NOTICE)
+            sys.stderr.write(NO_KEY_NOTICE + "\n")
+
     def _warm_up(self) -> None:
         scratch = ControllerRuntime(self.runtime.policy, self.runtime.plant)
         scratch.step(np.array([8.0, 10.0, 2.0, 10.0]))
@@ -87,12 +113,15 @@ class ControllerNode(Node):
         elif name == "PlantStatus":
             self._on_status(s)
         else:
-            before = sum(self.assembler.rejects.values())
-            block = self.assembler.feed(name, s, self.runtime.policy.version)
-            if block is not None:
-                self._pending_block = block
-            elif sum(self.assembler.rejects.values()) > before:
-                self.param_rejected = True
+            with self._param_lock:
+                before = sum(self.assembler.rejects.values())
+                pending = self._pending_block
+                running = max(self.runtime.policy.version, pending.version if pending else 0)
+                block = self.assembler.feed(name, s, running)
+                if block is not None:
+                    self._pending_block = block
+                elif sum(self.assembler.rejects.values()) > before:
+                    self.param_rejected = True
 
     def _on_status(self, s: dict) -> None:
         if s["PlantMode"] == MODE_DONE:
@@ -106,7 +135,7 @@ class ControllerNode(Node):
             self.incomplete_ticks += 1
             return
         with self._lock:
-            self._apply_pending_block()
+            self._apply_pending_block(tick)
             z = self._z
             z[0], z[1], z[2], z[3] = a[1], a[2], b[1], b[2]
             i_ref = self.runtime.step(z)
@@ -118,7 +147,7 @@ class ControllerNode(Node):
             if (self.steps - 1) % self.status_every == 0:  # steps 1, 1 + n, 1 + 2n ...
                 self._send_status()
 
-    def _apply_pending_block(self) -> None:
+    def _apply_pending_block(self, tick: int) -> None:
         block, self._pending_block = self._pending_block, None
         if block is None:
             return
@@ -130,6 +159,7 @@ class ControllerNode(Node):
             return
         self.runtime.set_policy(policy)
         self.params_applied += 1
+        self.param_applied_ticks.append(int(tick))
         self.param_rejected = False
 
     def _send_status(self) -> None:
@@ -148,10 +178,16 @@ class ControllerNode(Node):
                                  "dU_w_dt": min(max(du, lo), hi), "dOmega_r_dt": min(max(dw, lo), hi),
                                  "ParamVersion": int(pol.version) & 0xFFFF})
 
-    # ---- the cycle: stale-measurement watch (realtime plants) ---------------------------------------
+    # ---- the cycle: transfers that stopped half-way, stale measurements (realtime plants) ----------
     def main(self) -> None:
         period = self.runtime.plant.dt_control_s
         while not self.stopping.wait(period):
+            if self.assembler.loading:
+                with self._param_lock:
+                    before = sum(self.assembler.rejects.values())
+                    self.assembler.expire()  # a transfer that stopped half-way: truncated
+                    if sum(self.assembler.rejects.values()) > before:
+                        self.param_rejected = True
             if not self._realtime or self._last_tick < 0:
                 continue
             with self._lock:
@@ -169,5 +205,8 @@ class ControllerNode(Node):
         return {"steps": self.steps, "incomplete_ticks": self.incomplete_ticks,
                 "stale_events": self.stale_events, "held_commands": self.held_commands,
                 "params_applied": self.params_applied,
+                "param_applied_ticks": list(self.param_applied_ticks),
                 "param_rejects": dict(self.assembler.rejects),
+                "param_auth": "hmac-sha256-64" if self.assembler.auth is not None else "none",
+                "param_freshness": self.assembler.highest_freshness,
                 "policy": pol.name, "policy_id": pol.policy_id, "param_version": int(pol.version)}

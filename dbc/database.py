@@ -21,6 +21,8 @@ POLICY_IDS = {"kw2": 1, "mppt1": 2, "mppt2": 3, "rbf-paper": 4, "rbf-rich": 5, "
               "rlmcmc": 7}
 THETA_SIZES = {"rbf-paper": 12, "rbf-rich": 42}  # values of a theta block per policy
 BLOCK_POLICIES = {POLICY_IDS[name]: (name, n) for name, n in THETA_SIZES.items()}
+# the frames of one parameter block, in the order they are sent (docs/bus.md, "Parameter block")
+PARAM_MESSAGES = ("ParamHeader", "ParamFresh", "ParamData", "ParamAuth")
 
 
 @lru_cache(maxsize=4)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import can
 import cantools
@@ -13,9 +14,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dbc.auth import ParamKey
 from dbc.codec import MAX_LOST, REJECT_REASONS, Decoder, Encoder
-from dbc.database import DBC_PATH, cycle_time_s, database
-from dbc.paramblock import ParamAssembler, param_block_frames
+from dbc.database import DBC_PATH, PARAM_MESSAGES, cycle_time_s, database
+from dbc.paramblock import BLOCK_REJECT_REASONS, ParamAssembler, param_block_frames
 from plant_emulator.params import Quantisation
 
 E2E = ("CtrlCommand", "PlantMeasA", "PlantMeasB", "PlantStatus", "CtrlStatus")
@@ -37,7 +39,7 @@ def test_every_frame_of_the_spec_with_units_cycle_times_and_comments():
     db = database()
     names = {m.name for m in db.messages}
     assert {"PlantMeasA", "PlantMeasB", "PlantStatus", "CtrlCommand", "CtrlStatus", "ParamHeader",
-            "ParamData"} <= names
+            "ParamData", "ParamFresh", "ParamAuth"} <= names
     for m in db.messages:
         assert m.length == 8 and not m.is_extended_frame and not m.is_fd
         assert m.comment, m.name
@@ -62,7 +64,7 @@ def test_cantools_dump_shows_the_dbc_cleanly():
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stderr.strip() == ""
-    for name in E2E + ("ParamHeader", "ParamData"):
+    for name in E2E + PARAM_MESSAGES:
         assert f"Name:           {name}" in out.stdout
     assert "Cycle time:     10 ms" in out.stdout
 
@@ -182,7 +184,7 @@ THETA = [20.0] * 6 + [1.0, -2.5, 3.25, 0.125, 7.0, 1e-3]
 
 
 def _feed(frames, asm: ParamAssembler, running: int = 0):
-    dec = Decoder({"ParamHeader", "ParamData"})
+    dec = Decoder(set(PARAM_MESSAGES))
     out = None
     for f in frames:
         d = dec.decode(f)
@@ -204,15 +206,30 @@ def test_param_block_rejections():
     enc = Encoder()
     asm = ParamAssembler()
     assert _feed(param_block_frames(enc, 3, THETA, crc=1234), asm) is None
-    assert asm.rejects["block_crc"] == 1
+    assert asm.rejects["bad_crc"] == 1
     assert _feed(param_block_frames(enc, 3, THETA), asm, running=3) is None
-    assert asm.rejects["block_version"] == 1
+    assert asm.rejects["stale"] == 1  # a version not above the running one
     assert _feed(param_block_frames(enc, 4, [-1.0] + THETA[1:]), asm) is None
     assert _feed(param_block_frames(enc, 4, [float("nan")] + THETA[1:]), asm) is None
     assert _feed(param_block_frames(enc, 4, THETA[:6] + [1e9] + THETA[7:]), asm) is None
-    assert asm.rejects["block_bounds"] == 3
+    assert asm.rejects["out_of_range"] == 3
     frames = param_block_frames(enc, 5, THETA)
     assert _feed(frames[:3] + frames[4:], asm) is None  # a lost segment
-    assert asm.rejects["block_sequence"] >= 1
-    assert asm.accepted == 0
-    assert _feed(param_block_frames(enc, 5, THETA), asm).version == 5
+    assert asm.rejects["truncated"] == 1
+    assert _feed(frames[:5] + frames, asm).version == 5  # a new header aborts a started block
+    assert asm.rejects["truncated"] == 2
+    assert _feed(frames[3:], asm) is None  # segments without their header
+    assert asm.rejects["truncated"] == 3
+    assert set(asm.rejects) <= set(BLOCK_REJECT_REASONS)
+    assert asm.accepted == 1
+    assert _feed(param_block_frames(enc, 6, THETA), asm).version == 6
+
+
+def test_param_block_without_a_key_ignores_freshness_and_tag():
+    """A controller without a key takes an authenticated block on its CRC alone."""
+    key = ParamKey(Path("k"), bytes(range(32)))
+    frames = param_block_frames(Encoder(), 9, THETA, key=key, freshness=77, tag=1)  # a bad tag
+    names = [database().get_message_by_frame_id(f.arbitration_id).name for f in frames]
+    assert names == ["ParamHeader", "ParamFresh"] + ["ParamData"] * 14 + ["ParamAuth"]
+    asm = ParamAssembler()
+    assert _feed(frames, asm).version == 9 and not asm.rejects

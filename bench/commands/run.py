@@ -16,6 +16,7 @@ import argparse
 import sys
 
 from bench.commands.common import add_scenario_args, positive_seconds, print_metrics
+from bench.commands.push import add_key_file_arg
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -34,6 +35,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--lockstep-timeout", type=positive_seconds, default=0.25, metavar="S",
                         help="lockstep: wall seconds the plant waits for a tick's command "
                              "(default 0.25; raise it on slow machines)")
+    add_key_file_arg(parser)
     parser.set_defaults(func=run)
 
 
@@ -41,11 +43,13 @@ def run(args: argparse.Namespace) -> int:
     from bench.orchestration.runner import run_bench
     from bench.orchestration.spec import BenchSpec
     from controller.specs import parse_controller
+    from dbc.auth import controller_key_file
     from dbc.bus import resolve_bus
 
     bus = resolve_bus(args.interface, args.channel)
+    key_file = controller_key_file(args.key_file)  # a bad key file: one line, exit 2
     spec = BenchSpec(args.wind, args.controller, args.duration, args.plant, args.noise, args.seed,
-                     args.mode, lockstep_timeout_s=args.lockstep_timeout)
+                     args.mode, lockstep_timeout_s=args.lockstep_timeout, key_file=key_file)
     parse_controller(args.controller)  # bad specs: one line, exit 2, before any node starts
     scenario = spec.scenario()
     threads = bus.node_threads(args.nodes)

@@ -13,6 +13,7 @@ import argparse
 import sys
 
 from bench.commands.common import positive_number, positive_seconds
+from bench.commands.push import add_key_file_arg
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -42,6 +43,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="auto: threads on 'virtual', separate processes otherwise")
     parser.add_argument("--lockstep-timeout", type=positive_seconds, default=0.25, metavar="S",
                         help="wall seconds the plant waits for a tick's command (default 0.25)")
+    add_key_file_arg(parser)
     parser.set_defaults(func=run)
 
 
@@ -49,17 +51,20 @@ def run(args: argparse.Namespace) -> int:
     from bench.commands.common import print_metrics
     from bench.soak import soak, validate, writable_dir
     from bench.soak_report import TABLE_KEYS, write_outputs
+    from dbc.auth import controller_key_file
     from dbc.bus import resolve_bus
 
     bus = resolve_bus(args.interface, args.channel)
     threads = bus.node_threads(args.nodes)
     validate(args.hours, args.wind, args.controller, args.plant, threads)
+    key_file = controller_key_file(args.key_file)  # a bad key file: one line, exit 2
     out = writable_dir(args.out)
     if bus.notice:
         sys.stderr.write(bus.notice + "\n")
     summary = soak(args.hours, bus, wind=args.wind, controller=args.controller,
                    faults=args.faults, seed=args.seed, noise=args.noise, plant=args.plant,
-                   lockstep_timeout_s=args.lockstep_timeout, nodes=args.nodes)
+                   lockstep_timeout_s=args.lockstep_timeout, nodes=args.nodes,
+                   key_file=key_file)
     samples = summary.pop("samples")
     paths = write_outputs(summary, samples, out)
     if args.json:

@@ -12,6 +12,7 @@ import can
 from bench.orchestration.spec import BenchSpec, Fault
 from controller.node import ControllerNode
 from controller.runtime import ControllerRuntime
+from dbc.auth import controller_auth
 from dbc.bus import BusConfig
 from dbc.node import Node
 from dbc.paramblock import param_block_frames
@@ -31,7 +32,8 @@ def make_controller_node(spec: BenchSpec, bus: BusConfig, scenario=None,
     if policy is None:
         scenario = scenario or spec.scenario()
         policy = scenario.bind(spec.controller)
-    return ControllerNode(bus, ControllerRuntime(policy, spec.plant_params()))
+    auth = controller_auth(spec.key_file) if spec.key_file else None
+    return ControllerNode(bus, ControllerRuntime(policy, spec.plant_params()), auth=auth)
 
 
 class Injector(Node):

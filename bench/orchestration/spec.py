@@ -25,6 +25,7 @@ class BenchSpec:
     mode: str = "lockstep"
     lockstep_timeout_s: float = 0.25
     safe_wait_s: float = 0.01
+    key_file: str | None = None  # the controller's parameter key file (dbc/auth.py); None: no key
 
     def plant_params(self) -> PlantParams:
         return PlantParams.from_knobs(self.plant, noise=self.noise == "on")
