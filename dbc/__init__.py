@@ -9,6 +9,7 @@ every other package may import it.
 - :mod:`dbc.frames`: the one frame-validation rule (length, decode, range) of nodes and recorder;
 - :mod:`dbc.codec`: encoder and decoder with the E2E protection (CRC-8, alive counter);
 - :mod:`dbc.paramblock`: the parameter block (ParamHeader + ParamData, CRC-32, bounds);
+- :mod:`dbc.auth`: its authentication (HMAC-SHA256 tag, key file, freshness that only increases);
 - :mod:`dbc.ticks`: the 16-bit tick counters of the measurement frames, unwrapped;
 - :mod:`dbc.bus`: which CAN bus a run uses (python-can's order, plus ours);
 - :mod:`dbc.node`: the base class of every node on the bus;
