@@ -70,12 +70,20 @@ from plant_emulator.params import (
     P_WRESET,
     P_WTRIP,
     PlantParams,
+    check_memory,
 )
 
 DEFAULT_D_OMEGA = 0.1  # rad/s
 DEFAULT_D_CURRENT = 0.25  # A
 DEFAULT_SUBSTEPS = 1  # Heun steps per 10 ms control tick (see the module docstring)
 TABLE_BUDGET_BYTES = 200e6  # largest float64 table a Policy gets; beyond it omega is coarsened
+# Bounded work: the backward pass costs n_ticks x (speed nodes + decision nodes x currents) plant
+# evaluations. The strongest wind of the model's range (40 m/s) with the knobs' largest tip-speed
+# ratio scale (1.5) runs away to about 260 rad/s, 2600 nodes at the default 0.1 rad/s; beyond
+# MAX_OMEGA_NODES (wind or plant outside the range, or a much finer grid) the oracle refuses.
+MAX_OMEGA_NODES = 20_000
+MAX_CURRENT_NODES = 1_000
+MAX_SUBSTEPS = 100
 
 
 # ---- kernels ------------------------------------------------------------------------------
@@ -284,8 +292,13 @@ def runaway_tsr(plant: PlantParams) -> float:
 def _clamp_free_speed(p: np.ndarray, i_max: float) -> float:
     """Lowest omega with I_sc(omega) >= I_max (I_sc rises with omega): no clamp at or above it."""
     lo, hi = 0.0, 1.0
-    while short_circuit_current(hi, p) < i_max:
+    for _ in range(64):  # I_sc is infinite beyond a finite speed for any L_s > 0: a few doublings
+        if not short_circuit_current(hi, p) < i_max:
+            break
         hi *= 2.0
+    else:
+        raise SpecError(f"oracle: the load current limit {i_max:g} A is never reached below "
+                        f"{hi:g} rad/s (plant outside the model's range?)")
     for _ in range(60):
         mid = 0.5 * (lo + hi)
         if short_circuit_current(mid, p) < i_max:
@@ -374,18 +387,31 @@ def solve_oracle(wind: np.ndarray, plant: PlantParams | None = None,
                         f"samples; got {wind.shape}")
     if not np.all(np.isfinite(wind)):
         raise SpecError("oracle: the wind has non-finite samples")
-    if not (d_omega > 0 and d_current > 0 and int(substeps) >= 1):
-        raise SpecError("oracle: grid steps must be > 0 and substeps >= 1")
+    if not (d_omega > 0 and d_current > 0 and 1 <= int(substeps) <= MAX_SUBSTEPS):
+        raise SpecError(f"oracle: grid steps must be > 0 and substeps within 1 .. {MAX_SUBSTEPS}")
+    d_omega, d_current = float(d_omega), float(d_current)
     n_ticks = (len(wind) - 1) // spc
     p = plant.pack()
     i_max = plant.i_max_a
-    currents = np.linspace(0.0, i_max, int(math.ceil(i_max / d_current - 1e-9)) + 1)
+    if not i_max / d_current < MAX_CURRENT_NODES:  # also an inf quotient
+        raise SpecError(f"oracle: {i_max / d_current:.3g} current nodes of {d_current:g} A "
+                        f"(at most {MAX_CURRENT_NODES})")
+    currents = np.linspace(0.0, i_max, math.ceil(i_max / d_current - 1e-9) + 1)
     w_trip, w_reset = plant.omega_trip_rad_s, plant.omega_reset_rad_s
-    w_top = max(w_trip + 2.0, runaway_tsr(plant) * float(wind.max()) / plant.r_r_m + 1.0,
-                plant.omega0_rad_s + 1.0)
+    w_top = float(max(w_trip + 2.0, runaway_tsr(plant) * float(wind.max()) / plant.r_r_m + 1.0,
+                      plant.omega0_rad_s + 1.0))
+    if not w_top / d_omega < MAX_OMEGA_NODES:  # also an inf quotient
+        raise SpecError(f"oracle: the wind's peak {float(wind.max()):g} m/s lets the rotor run "
+                        f"away to {w_top:.4g} rad/s, {w_top / d_omega:.3g} speed nodes of "
+                        f"{d_omega:g} rad/s (at most {MAX_OMEGA_NODES}; wind or plant outside "
+                        "the model's range?)")
     n_omega = int(math.ceil(w_top / d_omega)) + 1
     j_trip = min(int(math.floor(w_trip / d_omega + 1e-9)), n_omega - 2)
     j_reset = int(math.ceil(w_reset / d_omega - 1e-9))
+    table_mb = (n_ticks * (j_trip + 1) + (n_ticks + 1 if keep_value else 0) * n_omega) * 4 / 1e6
+    policy_mb = min(TABLE_BUDGET_BYTES, n_ticks * (j_trip + 2) * 8.0) / 1e6
+    check_memory(table_mb + policy_mb, f"oracle for {n_ticks} ticks",
+                 "its float32 tables and the policy's float64 copy")
     table = np.empty((n_ticks, j_trip + 1), dtype=np.float32)
     value = np.empty((n_ticks + 1 if keep_value else 0, n_omega), dtype=np.float32)
     v_first = np.empty((2, n_omega))
@@ -398,6 +424,9 @@ def solve_oracle(wind: np.ndarray, plant: PlantParams | None = None,
     grid = np.arange(n_omega) * d_omega
     w0 = plant.omega0_rad_s
     v_start = float(np.interp(w0, grid, v_first[1] if w0 > w_trip else v_first[0]))
+    if not math.isfinite(v_start):
+        raise SpecError(f"oracle: numerical failure, the DP's value is {v_start} (wind or plant "
+                        "outside the model's range?)")
     return OracleSolution(v_start, grid, currents, table, v_first[0].copy(),
                           value if keep_value else None, plant.dt_control_s, int(substeps), i_max,
                           solve_s)

@@ -28,6 +28,32 @@ RBF_BIAS_A = 3.5
 RBF_RANGES = ((4.66, 11.31), (-8.33, 8.32), (0.83, 9.13), (3.32, 36.52), (5.0, 35.0),
               (-4.998, 4.992))
 THETA_S0 = np.array([20.0] * 6 + [1.0] * 6)
+# valid theta values (every theta a policy is built from: files, bus blocks, the learner's
+# proposals): widths sigma_j within SIGMA_RANGE (below it 1 / sigma^2 overflows on the way to a
+# division by zero in the kernel, above it sigma^2 overflows), weights |w| <= WEIGHT_MAX (a
+# current in A; far beyond that a sum of weights could overflow to inf - inf = nan)
+SIGMA_RANGE = (1.0e-6, 1.0e6)
+WEIGHT_MAX = 1.0e6
+
+
+def theta_problem(theta: np.ndarray) -> str | None:
+    """What is wrong with the VALUES of a theta (sigma_1..6 then the weights), or None.
+
+    One line naming the first bad entry, its value and the valid range."""
+    if not np.all(np.isfinite(theta)):
+        j = int(np.flatnonzero(~np.isfinite(theta))[0])
+        return f"theta value {j + 1} is {theta[j]}, values must be finite numbers"
+    lo, hi = SIGMA_RANGE
+    for j in range(6):
+        if not lo <= theta[j] <= hi:
+            return (f"sigma_{j + 1} (theta value {j + 1}) is {theta[j]:g}, outside its valid "
+                    f"range {lo:g} .. {hi:g}")
+    big = np.flatnonzero(np.abs(theta[6:]) > WEIGHT_MAX)
+    if big.size:
+        j = 6 + int(big[0])
+        return (f"weight {j - 5} (theta value {j + 1}) is {theta[j]:g}, outside its valid range "
+                f"-{WEIGHT_MAX:g} .. {WEIGHT_MAX:g}")
+    return None
 
 
 @dataclass
@@ -84,8 +110,9 @@ def rbf_policy(theta: np.ndarray, plant: PlantParams | None = None, version: int
         name = "rbf-rich" if name == "rbf-paper" else name
     else:
         raise SpecError(f"theta must have 12 (paper) or 42 (rich) values, got {theta.size}")
-    if not np.all(np.isfinite(theta)) or np.any(theta[:6] <= 0.0):
-        raise SpecError("theta must be finite with every sigma > 0")
+    problem = theta_problem(theta)
+    if problem:
+        raise SpecError(problem)
     i_max = (plant or PlantParams()).i_max_a
     centers = rbf_centers()
     spacing = centers[1] - centers[0]

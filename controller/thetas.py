@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.policies import theta_problem
 from dbc.database import THETA_SIZES
 from dbc.errors import SpecError
 
@@ -15,32 +16,91 @@ DATA_DIR = Path(__file__).parent / "data"
 SHIPPED_STAGES = ("S3", "S2")  # the last training stage the project ships wins
 
 
+THETA_VERSION_MAX = 0xFFFF   # the bus's ParamVersion / BlockVersion are 16-bit: 0 .. 65535
+THETA_FILE_MAX_BYTES = 1 << 20  # a theta file is a few kB; anything past 1 MiB is not one
+
+
+def _no_duplicate_keys(pairs: list) -> dict:
+    keys = [key for key, _ in pairs]
+    twice = next((key for i, key in enumerate(keys) if key in keys[:i]), None)
+    if twice is not None:
+        raise ValueError(f"key '{twice}' given twice")
+    return dict(pairs)
+
+
+def _kind(value: object) -> str:
+    """A JSON value's kind, for messages: list, object, string, true/false, null, number."""
+    return {list: "a list", dict: "an object", str: "a string", bool: "true/false",
+            type(None): "null"}.get(type(value), "a number")
+
+
 def load_theta(path: str | Path) -> tuple[np.ndarray, dict]:
-    """Read a theta file {"policy": "rbf-paper"|"rbf-rich", "theta": [...], "version": int}."""
+    """Read and check a theta file {"policy": "rbf-paper"|"rbf-rich", "theta": [...],
+    "version": int} (more keys allowed): the one rule every verb uses.
+
+    Required: "policy", one of dbc.database.THETA_SIZES; "theta", a flat list of exactly that
+    many JSON numbers whose values pass controller.policies.theta_problem (sigmas within
+    SIGMA_RANGE, weights within WEIGHT_MAX); "version", an integer 0 .. THETA_VERSION_MAX.
+    The file must be UTF-8 JSON without repeated keys, at most THETA_FILE_MAX_BYTES.
+    Anything else: SpecError, one line naming the file and the problem.
+    """
     path = Path(path)
+
+    def fail(problem: str) -> SpecError:
+        return SpecError(f"theta file {path}: {problem}")
+
     try:
-        doc = json.loads(path.read_text())
+        with path.open("rb") as f:
+            data = f.read(THETA_FILE_MAX_BYTES + 1)
     except OSError as exc:
-        raise SpecError(f"theta file {path}: {exc.strerror}") from None
-    except json.JSONDecodeError as exc:
-        raise SpecError(f"theta file {path}: not JSON ({exc.msg} at line {exc.lineno})") from None
-    if not isinstance(doc, dict) or "theta" not in doc:
-        raise SpecError(f"theta file {path}: needs an object with a 'theta' list")
-    policy = doc.get("policy", "rbf-paper")
-    if policy not in THETA_SIZES:
-        raise SpecError(f"theta file {path}: unknown policy '{policy}'")
+        raise fail(exc.strerror or str(exc)) from None
+    if len(data) > THETA_FILE_MAX_BYTES:
+        raise fail(f"larger than {THETA_FILE_MAX_BYTES >> 20} MiB, not a theta file")
     try:
-        theta = np.array(doc["theta"], dtype=float)
-    except (TypeError, ValueError):
-        raise SpecError(f"theta file {path}: 'theta' must be a list of numbers") from None
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise fail(f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})") from None
+    try:
+        doc = json.loads(text, object_pairs_hook=_no_duplicate_keys)
+    except json.JSONDecodeError as exc:
+        raise fail(f"not JSON ({exc.msg} at line {exc.lineno})") from None
+    except ValueError as exc:  # a repeated key
+        raise fail(f"not a theta file ({exc})") from None
+    except RecursionError:
+        raise fail("not a theta file (JSON nested too deeply)") from None
+    if not isinstance(doc, dict):
+        raise fail(f"needs a JSON object with 'policy', 'theta' and 'version', got {_kind(doc)}")
+    missing = [key for key in ("policy", "theta", "version") if key not in doc]
+    if missing:
+        raise fail(f"missing required key(s) {', '.join(repr(k) for k in missing)} "
+                   "(needs 'policy', 'theta' and 'version')")
+    policy = doc["policy"]
+    if not isinstance(policy, str) or policy not in THETA_SIZES:
+        raise fail(f"unknown policy {json.dumps(policy)[:40]} (policies: {', '.join(THETA_SIZES)})")
+    values = doc["theta"]
     want = THETA_SIZES[policy]
-    if theta.shape != (want,):
-        raise SpecError(f"theta file {path}: policy {policy} needs {want} values, got {theta.size}")
-    if not np.all(np.isfinite(theta)) or np.any(theta[:6] <= 0):
-        raise SpecError(f"theta file {path}: values must be finite with every sigma > 0")
-    version = doc.get("version", 0)
-    if not isinstance(version, int):
-        raise SpecError(f"theta file {path}: 'version' must be an integer")
+    if not isinstance(values, list):
+        raise fail(f"'theta' must be a list of {want} numbers, got {_kind(values)}")
+    for i, value in enumerate(values):
+        if _kind(value) != "a number":
+            raise fail(f"'theta' must be a flat list of {want} numbers; value {i + 1} is "
+                       f"{_kind(value)} ({json.dumps(value)[:40]})")
+    if len(values) != want:
+        raise fail(f"policy {policy} needs {want} values, got {len(values)}")
+    try:
+        theta = np.array(values, dtype=float)
+    except OverflowError:  # an integer beyond float range
+        raise fail("'theta' has a value too large for a float") from None
+    problem = theta_problem(theta)
+    if problem:
+        raise fail(problem)
+    version = doc["version"]
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise fail(f"'version' must be an integer 0 .. {THETA_VERSION_MAX}, got "
+                   f"{json.dumps(version)[:40]}")
+    if not 0 <= version <= THETA_VERSION_MAX:
+        raise fail(f"'version' {version} is outside 0 .. {THETA_VERSION_MAX} (the bus's 16-bit "
+                   "ParamVersion)")
     return theta, doc
 
 

@@ -31,9 +31,17 @@ from plant_emulator.kernels import (
     realised_current,
 )
 from plant_emulator.noise import NoiseStream
-from plant_emulator.params import P_CPSTAR, P_LB, P_R, P_RHO, PlantParams
-from plant_emulator.plant import metrics_from
-from plant_emulator.wind import Wind, parse_wind
+from plant_emulator.params import (
+    P_CPSTAR,
+    P_LB,
+    P_R,
+    P_RHO,
+    PlantParams,
+    check_duration,
+    check_seed,
+)
+from plant_emulator.plant import NumericalFailure, metrics_from
+from plant_emulator.wind import Wind, check_wind_samples, parse_wind
 
 # trace columns (one row per control tick, values at the start of the period)
 TRACE_COLUMNS = ("t_s", "u_w_m_s", "omega_rad_s", "i_l_a", "v_l_v", "i_ref_a", "p_aero_w",
@@ -102,25 +110,29 @@ class Scenario:
 
     Args:
         wind: a wind spec string or a :class:`~plant_emulator.wind.Wind`.
-        duration_s: simulated time [s], > 0, a whole number of control periods.
+        duration_s: simulated time [s], > 0, a whole number of control periods, and small
+            enough for this machine's memory (:func:`plant_emulator.params.check_duration`).
         plant: plant parameters (knobs folded in); noise already set as wanted.
-        seed: sensor-noise seed.
+        seed: sensor-noise seed, 0 .. 2**32 - 1 (:func:`plant_emulator.params.check_seed`).
+
+    Every sample of the wind must lie within the model's range (plant_emulator.wind). Each
+    input is checked here, before the run, with a one-line SpecError.
     """
 
     def __init__(self, wind: str | Wind, duration_s: float, plant: PlantParams | None = None,
                  seed: int = 0):
-        if not (duration_s > 0 and np.isfinite(duration_s)):
-            raise SpecError(f"duration must be a positive number of seconds, got {duration_s}")
+        self.duration_s = check_duration(duration_s)
+        self.seed = check_seed(seed)
         self.plant = plant or PlantParams()
         self.wind = parse_wind(wind) if isinstance(wind, str) else wind
-        self.duration_s = float(duration_s)
-        self.seed = int(seed)
         self.spc = self.plant.steps_per_control
         self.n_ticks = int(round(self.duration_s / self.plant.dt_control_s))
         if self.n_ticks < 1:
             raise SpecError(f"duration {duration_s} s is shorter than one control period")
         self.dt = self.plant.dt_plant_s
         self.u = np.ascontiguousarray(self.wind.sample(self.n_ticks * self.spc * self.dt, self.dt))
+        source = getattr(self.wind, "spec", "of the scenario")
+        check_wind_samples(f"wind {source!r}", self.u, self.dt)
         if len(self.u) != self.n_ticks * self.spc + 1:
             raise SpecError("wind sample length does not match the duration")
         self.p = self.plant.pack()
@@ -136,7 +148,10 @@ class Scenario:
         return spec.bind(self.plant, self.u)
 
     def run(self, controller: str | ControllerSpec | Policy, record: bool = False) -> RunResult:
-        """Roll the controller through the scenario; deterministic for the same inputs."""
+        """Roll the controller through the scenario; deterministic for the same inputs.
+
+        NumericalFailure (a one-line SpecError) if any figure of the run is not finite or its
+        energy balance does not close (plant_emulator.plant.check_finite)."""
         policy = self.bind(controller)
         est = self.estimator
         state = np.zeros(S_SIZE)
@@ -148,7 +163,11 @@ class Scenario:
                        self.quant, self.plant.quant.i_ref_a, policy.kind, policy.prm,
                        policy.initial_state(), np.zeros((4, 3)), est.f, est.gains, est.n_gain,
                        state, acc, trace)
-        metrics = metrics_from(acc, state, self.p, self.n_ticks * self.plant.dt_control_s)
+        metrics = metrics_from(acc, state, self.p, self.n_ticks * self.plant.dt_control_s,
+                               omega0_rad_s=self.plant.omega0_rad_s)
+        if not np.isfinite(deficit):
+            raise NumericalFailure(f"numerical failure: power_deficit_sq_W2s is {deficit} (wind "
+                                   "or plant outside the model's range?)")
         metrics["power_deficit_sq_W2s"] = deficit
         metrics["controller"] = policy.name
         return RunResult(metrics, trace if record else None)

@@ -100,6 +100,14 @@ class PlantParams:
             raise SpecError("dt_control_s must be a whole multiple of dt_plant_s")
         return n
 
+    def __post_init__(self) -> None:
+        """The one check of the knobs' ranges (KNOB_RANGES), for --plant and code alike."""
+        for name, (lo, hi) in KNOB_RANGES.items():
+            value = getattr(self, name)
+            if not lo <= value <= hi:  # also refuses nan
+                raise SpecError(f"plant knob '{name}': {value:g} is outside its valid range "
+                                f"{lo:g} .. {hi:.4g} ({KNOB_MEANINGS[name]})")
+
     # ---- knobs --------------------------------------------------------------------------
     @classmethod
     def from_knobs(cls, knobs: str = "", noise: bool = True) -> "PlantParams":
@@ -109,26 +117,25 @@ class PlantParams:
         return plant if noise else plant.without_noise()
 
     def with_knobs(self, text: str) -> "PlantParams":
-        """Apply ``--plant K=V,...`` (cp_amp, tsr_scale, friction, inertia, or any field name)."""
+        """Apply ``--plant K=V,...``: the variation knobs cp_amp, tsr_scale, friction, inertia,
+        each at most once and within :data:`KNOB_RANGES`; SpecError (one line) otherwise."""
         if not text:
             return self
-        names = {f.name for f in dataclasses.fields(self)} - {"noise", "quant"}
         changes: dict[str, float] = {}
         for item in text.split(","):
             key, sep, value = item.partition("=")
             key = key.strip()
             if not sep or not key:
                 raise SpecError(f"plant knob '{item}': expected KEY=VALUE")
-            if key not in names:
-                raise SpecError(f"unknown plant knob '{key}' (knobs: cp_amp, tsr_scale, friction, inertia)")
+            if key not in KNOB_RANGES:
+                raise SpecError(f"unknown plant knob '{key}' (knobs: {', '.join(KNOB_RANGES)})")
+            if key in changes:
+                raise SpecError(f"plant knob '{key}' given twice")
             try:
-                number = float(value)
+                changes[key] = float(value)
             except ValueError:
-                raise SpecError(f"plant knob '{key}': '{value}' is not a number") from None
-            if not math.isfinite(number) or number <= 0.0:
-                raise SpecError(f"plant knob '{key}': must be a positive finite number, got {value}")
-            changes[key] = int(number) if key == "pole_pairs" else number
-        return dataclasses.replace(self, **changes)
+                raise SpecError(f"plant knob '{key}': '{value.strip()}' is not a number") from None
+        return dataclasses.replace(self, **changes)  # __post_init__ checks the ranges
 
     def without_noise(self) -> "PlantParams":
         return dataclasses.replace(self, noise=SensorNoise(0.0, 0.0, 0.0, 0.0))
@@ -186,3 +193,85 @@ def kw2_gain(p: PlantParams | None = None) -> float:
     """Optimal-torque gain K = rho r^4 l_b C_p* / lambda*^3 of the NOMINAL model [N m s^2/rad^2]."""
     p = p or PlantParams()
     return p.rho_kg_m3 * p.r_r_m**4 * p.l_b_m * CP_STAR / LAMBDA_STAR**3
+
+
+# ---- valid ranges (docs/plant-model.md "Valid ranges"): outside them the model is not trusted ----
+BETZ_CP = 16.0 / 27.0  # no rotor extracts more than this fraction of the wind's power
+# (lo, hi) of every --plant knob, inclusive; nominal 1. Over all of them together the model's
+# figures stay finite and close its energy balance for the step, sine, Dryden and file winds of
+# plant_emulator.wind's range (tests/test_bad_input_physics.py; Kaimal: that module's docstring).
+# Below tsr_scale 0.75 or inertia 0.5 a rotor starting in a calm wind is too stiff for the step.
+KNOB_RANGES = {
+    "cp_amp": (0.5, BETZ_CP / CP_STAR),  # C_p' peak a C_p* <= the Betz limit: a <= 1.486
+    "tsr_scale": (0.75, 1.5),            # lambda* from 0.94 to 1.88
+    "friction": (0.1, 10.0),             # b_fr from 0.002 to 0.2 N m s/rad
+    "inertia": (0.5, 2.0),               # J_r from 1 to 4 kg m^2
+}
+KNOB_MEANINGS = {
+    "cp_amp": "C_p amplitude a, up to the Betz limit 16/27 over C_p*",
+    "tsr_scale": "tip-speed-ratio scale s",
+    "friction": "factor on b_fr",
+    "inertia": "factor on J_r",
+}
+
+SEED_MAX = 2**32 - 1  # seeds (sensor noise, winds) are integers 0 .. SEED_MAX, numpy's 32-bit words
+
+
+def check_seed(seed: object, what: str = "seed") -> int:
+    """``seed`` as an int if it is an integer 0 .. SEED_MAX (an int, or a string of digits),
+    else SpecError ``<what> must be an integer within 0 .. 4294967295, got <seed>``."""
+    value = None
+    if isinstance(seed, str):
+        text = seed.strip()
+        value = int(text) if text.isascii() and text.isdigit() else None
+    elif isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_)):
+        value = int(seed)
+    if value is None or not 0 <= value <= SEED_MAX:
+        raise SpecError(f"{what} must be an integer within 0 .. {SEED_MAX}, got {seed!r}")
+    return value
+
+
+# Peak memory of one run's inputs per simulated hour and copy: the wind at 1 ms (28.8 MB/h) and
+# its generation's temporaries, the sensor-noise draws (11.5 MB/h), a trace when recorded; one
+# scenario raises the peak RSS by about 190 MB per simulated hour (measured by bench soak).
+RUN_MB_PER_SIM_HOUR = 200.0
+MEMORY_SHARE = 0.8          # a run may use at most this share of MemAvailable
+MEMORY_FALLBACK_MB = 4096.0  # assumed available where /proc/meminfo cannot be read
+
+
+def mem_available_mb() -> float:
+    """MemAvailable of this machine [MB] (MEMORY_FALLBACK_MB where it cannot be read)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    return MEMORY_FALLBACK_MB
+
+
+def check_memory(need_mb: float, what: str, detail: str) -> None:
+    """SpecError (one line) unless ``need_mb`` fits in MEMORY_SHARE of MemAvailable."""
+    avail_mb = mem_available_mb()
+    if not need_mb <= MEMORY_SHARE * avail_mb:
+        raise SpecError(f"{what} needs about {need_mb / 1024:.3g} GiB of memory ({detail}); this "
+                        f"machine has {avail_mb / 1024:.1f} GiB available")
+
+
+def check_duration(duration_s: object, what: str = "duration", copies: int = 1) -> float:
+    """``duration_s`` [s] as a float if it is a finite number > 0 whose run fits in memory
+    (RUN_MB_PER_SIM_HOUR per simulated hour and per ``copies`` of the scenario, within
+    MEMORY_SHARE of MemAvailable), else SpecError naming ``what``."""
+    try:
+        value = float(duration_s)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise SpecError(f"{what} must be a positive number of seconds, "
+                        f"got {duration_s!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise SpecError(f"{what} must be a positive number of seconds, got {duration_s!r}")
+    check_memory(value / 3600.0 * RUN_MB_PER_SIM_HOUR * copies, f"{what} {value:g} s",
+                 f"{RUN_MB_PER_SIM_HOUR:.0f} MB per simulated hour"
+                 + (f" and scenario copy, {copies} copies" if copies != 1 else "")
+                 + ": the 1 ms wind and its temporaries, the noise draws")
+    return value

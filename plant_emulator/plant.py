@@ -6,8 +6,11 @@ kernels (:func:`plant_emulator.kernels.advance` and :func:`~plant_emulator.kerne
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from dbc.errors import SpecError
 from plant_emulator.kernels import (
     A_EAERO,
     A_ECU,
@@ -30,7 +33,8 @@ from plant_emulator.kernels import (
     measure,
 )
 from plant_emulator.noise import NoiseStream
-from plant_emulator.params import P_J, PlantParams
+from plant_emulator.params import P_J, PlantParams, check_seed
+from plant_emulator.wind import check_wind_samples
 
 FAULT_NAMES = {F_OVERSPEED: "overspeed", F_OVERVOLTAGE: "overvoltage",
                F_CMD_TIMEOUT: "command_timeout"}
@@ -40,27 +44,77 @@ def fault_names(bits: int) -> list[str]:
     return [name for bit, name in FAULT_NAMES.items() if bits & bit]
 
 
+class NumericalFailure(SpecError):
+    """A run whose figures are not finite numbers: an error, never a result (one line)."""
+
+
+# The energy balance every run obeys (docs/plant-model.md "Valid ranges"):
+#   E_aero = E_elec + E_friction + E_copper + (ke_end - ke_0)
+# exactly in the continuous model; the kernel's midpoint rotor step and Simpson energies keep it
+# within ~1e-4 of the run's energy scale (energy_balance) on the step, sine, Dryden and file winds
+# of the valid ranges and within ~2e-3 on the project's Kaimal winds (ti up to 0.35). A run that
+# misses it by more than BALANCE_TOLERANCE has failed numerically even where every figure is
+# finite: the wind fell to near 0 faster than the rotor could follow, the tip-speed ratio left
+# the C_p fit (whose torque grows like lambda^5 there) and the explicit step broke down.
+BALANCE_TOLERANCE = 0.01
+E_STAR_MIN_J = 1e-3  # a run whose wind carries less ideal energy has no efficiency (reported 0)
+
+
+def energy_balance(metrics: dict, ke0_J: float) -> tuple[float, float]:
+    """(residual, scale) [J] of the balance above: residual = E_aero - E_elec - E_friction -
+    E_copper - (ke_end - ke0_J), scale = E_star + |E_aero| + ke0_J + ke_end + 1 J (the floor
+    covers the few mJ a rotor starting at omega0 in a near-calm wind loses to the explicit step)."""
+    residual = (metrics["energy_aero_J"] - metrics["energy_elec_J"] - metrics["energy_friction_J"]
+                - metrics["energy_copper_J"] - (metrics["ke_end_J"] - ke0_J))
+    scale = (metrics["energy_star_J"] + abs(metrics["energy_aero_J"]) + ke0_J
+             + metrics["ke_end_J"] + 1.0)
+    return float(residual), float(scale)
+
+
+def check_finite(metrics: dict, ke0_J: float | None = None) -> dict:
+    """``metrics`` if every float in it is finite and (with ``ke0_J``, the rotor's kinetic
+    energy at the start [J]) the energy balance closes within BALANCE_TOLERANCE, else
+    NumericalFailure naming the first figure that is not (once per run, never per step)."""
+    for key, value in metrics.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise NumericalFailure(f"numerical failure: {key} is {value} (wind or plant outside "
+                                   "the model's range?)")
+    if ke0_J is not None:
+        residual, scale = energy_balance(metrics, ke0_J)
+        if not abs(residual) <= BALANCE_TOLERANCE * scale:
+            raise NumericalFailure(
+                f"numerical failure: the energy balance misses by {residual:.4g} J "
+                f"({abs(residual) / scale:.1%} of the run's {scale:.4g} J; the wind fell faster "
+                "than the rotor can follow, or wind or plant outside the model's range?)")
+    return metrics
+
+
 def metrics_from(acc: np.ndarray, state: np.ndarray, p_packed: np.ndarray, duration_s: float,
-                 extra_faults: int = 0) -> dict:
-    """The energy figures of plant-model.md from the accumulators and the final state."""
+                 extra_faults: int = 0, omega0_rad_s: float | None = None) -> dict:
+    """The energy figures of plant-model.md from the accumulators and the final state;
+    NumericalFailure if any of them is not finite or, given the rotor speed the run started
+    from (``omega0_rad_s``), if the energy balance does not close."""
     e_star, e_aero, e_elec = acc[A_ESTAR], acc[A_EAERO], acc[A_EELEC]
     omega = state[S_OMEGA]
-    return {
-        "duration_s": duration_s,
-        "energy_star_J": e_star,
-        "energy_aero_J": e_aero,
-        "energy_elec_J": e_elec,
-        "efficiency_aero": e_aero / e_star if e_star > 0 else 0.0,
-        "efficiency_elec": e_elec / e_star if e_star > 0 else 0.0,
-        "energy_error_J": e_star - e_aero,
-        "ke_end_J": 0.5 * p_packed[P_J] * omega * omega,
-        "energy_friction_J": acc[A_EFRIC],
-        "energy_copper_J": acc[A_ECU],
-        "max_current_A": acc[A_MAXI],
-        "max_voltage_V": acc[A_MAXV],
-        "max_omega_rad_s": acc[A_MAXW],
-        "faults": fault_names(int(state[S_FAULTS]) | extra_faults),
-    }
+    with np.errstate(all="ignore"):  # a failed run's inf and nan are reported below, not warned
+        metrics = {
+            "duration_s": duration_s,
+            "energy_star_J": e_star,
+            "energy_aero_J": e_aero,
+            "energy_elec_J": e_elec,
+            "efficiency_aero": e_aero / e_star if e_star > E_STAR_MIN_J else 0.0,
+            "efficiency_elec": e_elec / e_star if e_star > E_STAR_MIN_J else 0.0,
+            "energy_error_J": e_star - e_aero,
+            "ke_end_J": 0.5 * p_packed[P_J] * omega * omega,
+            "energy_friction_J": acc[A_EFRIC],
+            "energy_copper_J": acc[A_ECU],
+            "max_current_A": acc[A_MAXI],
+            "max_voltage_V": acc[A_MAXV],
+            "max_omega_rad_s": acc[A_MAXW],
+            "faults": fault_names(int(state[S_FAULTS]) | extra_faults),
+        }
+    ke0 = None if omega0_rad_s is None else 0.5 * p_packed[P_J] * omega0_rad_s * omega0_rad_s
+    return check_finite(metrics, ke0)
 
 
 class Plant:
@@ -73,9 +127,10 @@ class Plant:
         self.params = params
         self.p = params.pack()
         self.spc = params.steps_per_control
-        self.wind = np.ascontiguousarray(wind, dtype=float)
+        self.wind = check_wind_samples("the plant's wind", np.ascontiguousarray(wind, dtype=float),
+                                       params.dt_plant_s)
         self.n_ticks = (len(self.wind) - 1) // self.spc
-        self.noise = NoiseStream(noise_seed)
+        self.noise = NoiseStream(check_seed(noise_seed, "noise_seed"))
         self.noise_sd = params.noise.as_array()
         self.quant = params.quant.measurement_array()
         self.state = np.zeros(S_SIZE)
@@ -123,4 +178,4 @@ class Plant:
 
     def metrics(self, extra_faults: int = 0) -> dict:
         return metrics_from(self.acc, self.state, self.p, self.tick * self.params.dt_control_s,
-                            extra_faults)
+                            extra_faults, self.params.omega0_rad_s)

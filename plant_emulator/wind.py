@@ -9,8 +9,9 @@ machine for a given numpy version).
 Spec grammar (``KIND[:ARGS]``; spaces around items are ignored; keys may come in any order, at
 most once)::
 
-    step:A                    U = A from t = 0 (A >= 0, m/s)
-    sine:MEAN,AMP,OMEGA       U = MEAN + AMP sin(OMEGA t) (m/s, m/s, rad/s; each >= 0)
+    step:A                    U = A from t = 0 (m/s)
+    sine:MEAN,AMP,OMEGA       U = MEAN + AMP sin(OMEGA t) (m/s, m/s, rad/s; AMP <= MEAN, so the
+                              wind never goes negative)
     dryden[:KEY=V,...]        MIL-F-8785C longitudinal Dryden gust, scaled and offset;
                               keys and defaults (the paper's setting): seed=0, h_m=970 (altitude),
                               v_m_s=9 (airspeed), w20=15 (wind at 20 ft, m/s), prob=1e-2
@@ -18,7 +19,7 @@ most once)::
                               2e-1 1e-1 1e-2 1e-3 1e-4 1e-5 1e-6), ts=5 (band-limited noise sample
                               time, s), scale=0.7, offset=8 (m/s)
     kaimal:KEY=V,...          IEC 61400-1 Kaimal longitudinal turbulence; keys mean (m/s) and ti
-                              (0.05 .. 0.6) are required, z=10 (hub height, m) and seed=0 optional
+                              (0.05 .. 0.35) are required, z=10 (hub height, m) and seed=0 optional
     file:PATH                 CSV file with header ``t,u`` (s, m/s); PATH is the rest of the spec
 
 Decisions:
@@ -32,6 +33,18 @@ Decisions:
   mean = 8 m/s, z = 10 m).
 - A file's columns are found by header name (other columns are ignored), blank lines are skipped,
   and the first and last values are held before the first and after the last time.
+- Valid ranges (the constants below; docs/wind.md "Valid ranges"): every sample of every wind
+  lies within 0 .. WIND_MAX_M_S = 40 m/s; every parameter has its range, and a random wind is
+  checked again after generation (a big scale or intensity can leave the range). Anything outside
+  is refused with one line naming the input, its value and the range. The ranges keep the rotor
+  where the plant model holds: a wind that falls to near 0 faster than the rotor can slow down
+  (an instant drop in a file, a 1 ms Kaimal record with high intensity, a Dryden gust driven by
+  noise held for single steps) drives the tip-speed ratio far beyond the C_p fit, whose torque
+  then grows like lambda^5, and the explicit step fails. Hence the sine never goes negative and
+  its omega is bounded, Dryden's noise is held at least 0.1 s with V at most 40 m/s, a file's wind
+  falls at most FILE_MAX_FALL_M_S2, and Kaimal keeps mean 0.5 .. 10 m/s, ti <= 0.35. Near the
+  Kaimal limits a rare record still fails that way; the run's energy-balance check then refuses
+  it (plant_emulator.plant.NumericalFailure) instead of reporting it.
 """
 
 from __future__ import annotations
@@ -47,8 +60,21 @@ import scipy.fft
 from scipy.signal import lfilter
 
 from dbc.errors import SpecError
+from plant_emulator.params import check_seed
 
 FT_M = 0.3048  # metres per foot
+
+# ---- valid ranges (inclusive; module docstring) -------------------------------------------
+WIND_MAX_M_S = 40.0                    # every sample of every wind: 0 .. 40 m/s
+SINE_OMEGA_MAX_RAD_S = 10.0            # >= 60 control ticks (10 ms) per period
+DRYDEN_V_RANGE_M_S = (1.0, WIND_MAX_M_S)  # airspeed V, the mean wind for a turbine; tau = L_u / V
+DRYDEN_W20_RANGE_M_S = (0.0, WIND_MAX_M_S)
+DRYDEN_TS_RANGE_S = (0.1, 3600.0)      # noise hold: 10 control periods .. one hour
+DRYDEN_SCALE_RANGE = (0.0, 5.0)
+KAIMAL_MEAN_RANGE_M_S = (0.5, 10.0)    # calm .. IEC 61400-2's top small-turbine class V_ave
+KAIMAL_TI_RANGE = (0.05, 0.35)         # wind.md's TI 0.1 .. 0.4 but <= 0.35 (docstring)
+KAIMAL_Z_RANGE_M = (1.0, 150.0)
+FILE_MAX_FALL_M_S2 = 20.0              # a file's wind falls <= 20 m/s per s (the bus's dU_w/dt)
 
 # MIL-F-8785C Fig. 7 as transcribed by JSBSim (FGWinds.cpp): high-altitude sigma_u [ft/s] against
 # altitude [ft], one row per probability of exceedance.
@@ -109,11 +135,11 @@ def _number(spec: str, name: str, text: str) -> float:
 
 
 def _seed(spec: str, text: str) -> int:
-    """A non-negative integer seed parsed from ``text``."""
-    text = text.strip()
-    if not text.isdigit():
-        raise SpecError(f"wind spec {spec!r}: seed must be a non-negative integer, got {text!r}")
-    return int(text)
+    """An integer seed 0 .. SEED_MAX parsed from ``text`` (plant_emulator.params.check_seed)."""
+    try:
+        return check_seed(text.strip())
+    except SpecError as exc:
+        raise SpecError(f"wind spec {spec!r}: {exc}") from None
 
 
 def _positional(spec: str, args: str, names: tuple[str, ...]) -> list[float]:
@@ -152,6 +178,25 @@ def _require(spec: str, name: str, value: float, ok: bool, requirement: str) -> 
         raise SpecError(f"wind spec {spec!r}: {name} must be {requirement}, got {value:g}")
 
 
+def _within(spec: str, name: str, value: float, lo: float, hi: float, unit: str = "") -> None:
+    """SpecError ``<spec>: <name> must be within <lo> .. <hi> <unit>, got <value>`` unless
+    lo <= value <= hi."""
+    _require(spec, name, value, lo <= value <= hi,
+             f"within {lo:g} .. {hi:g}" + (f" {unit}" if unit else ""))
+
+
+def check_wind_samples(source: str, u: np.ndarray, dt_s: float) -> np.ndarray:
+    """``u`` (a wind sampled every dt_s [s]) if every sample is within 0 .. WIND_MAX_M_S, else
+    SpecError ``<source>: the generated wind reaches <first bad sample> m/s at t = <its time>``.
+    A min and a max over the array, nothing more unless it fails."""
+    lo, hi = float(np.min(u, initial=0.0)), float(np.max(u, initial=0.0))
+    if lo >= 0.0 and hi <= WIND_MAX_M_S:  # nan fails both
+        return u
+    bad = np.flatnonzero(~((u >= 0.0) & (u <= WIND_MAX_M_S)))[0]
+    raise SpecError(f"{source}: the generated wind reaches {u[bad]:g} m/s at t = "
+                    f"{bad * dt_s:g} s, outside the model's 0 .. {WIND_MAX_M_S:g} m/s")
+
+
 def _time_grid(spec: str, duration_s: float, dt_s: float) -> np.ndarray:
     """Sample times k dt_s [s], k = 0 .. round(duration_s / dt_s)."""
     if not (math.isfinite(duration_s) and duration_s >= 0):
@@ -170,7 +215,7 @@ class StepWind:
     amplitude: float
 
     def __post_init__(self) -> None:
-        _require(self.spec, "the amplitude", self.amplitude, self.amplitude >= 0, ">= 0")
+        _within(self.spec, "the amplitude", self.amplitude, 0.0, WIND_MAX_M_S, "m/s")
 
     def sample(self, duration_s: float, dt_s: float) -> np.ndarray:
         """U = amplitude [m/s] at every sample."""
@@ -187,12 +232,15 @@ class SineWind:
     omega: float
 
     def __post_init__(self) -> None:
-        for name in ("mean", "amp", "omega"):
-            value = getattr(self, name)
-            _require(self.spec, name, value, value >= 0, ">= 0")
+        _within(self.spec, "mean", self.mean, 0.0, WIND_MAX_M_S, "m/s")
+        _require(self.spec, "amp", self.amp, 0.0 <= self.amp <= self.mean,
+                 f"within 0 .. mean = {self.mean:g} m/s (the wind never goes negative)")
+        _require(self.spec, "mean + amp", self.mean + self.amp,
+                 self.mean + self.amp <= WIND_MAX_M_S, f"<= {WIND_MAX_M_S:g} m/s")
+        _within(self.spec, "omega", self.omega, 0.0, SINE_OMEGA_MAX_RAD_S, "rad/s")
 
     def sample(self, duration_s: float, dt_s: float) -> np.ndarray:
-        """mean + amp sin(omega t_k) [m/s], clipped at 0."""
+        """mean + amp sin(omega t_k) [m/s] (clipped at 0 against rounding)."""
         t = _time_grid(self.spec, duration_s, dt_s)
         return np.maximum(self.mean + self.amp * np.sin(self.omega * t), 0.0)
 
@@ -268,11 +316,11 @@ class DrydenWind:
         _require(self.spec, "h_m", self.h_m,
                  _MIN_ALT_FT * FT_M <= self.h_m <= _HIGH_ALT_FT[-1] * FT_M,
                  f"within {_MIN_ALT_FT * FT_M:g} .. {_HIGH_ALT_FT[-1] * FT_M:g} m (10 .. 80000 ft)")
-        _require(self.spec, "v_m_s", self.v_m_s, self.v_m_s > 0, "> 0")
-        _require(self.spec, "w20", self.w20, self.w20 >= 0, ">= 0")
-        _require(self.spec, "ts", self.ts, self.ts > 0, "> 0")
-        _require(self.spec, "scale", self.scale, self.scale >= 0, ">= 0")
-        _require(self.spec, "offset", self.offset, self.offset >= 0, ">= 0")
+        _within(self.spec, "v_m_s", self.v_m_s, *DRYDEN_V_RANGE_M_S, "m/s")
+        _within(self.spec, "w20", self.w20, *DRYDEN_W20_RANGE_M_S, "m/s")
+        _within(self.spec, "ts", self.ts, *DRYDEN_TS_RANGE_S, "s")
+        _within(self.spec, "scale", self.scale, *DRYDEN_SCALE_RANGE)
+        _within(self.spec, "offset", self.offset, 0.0, WIND_MAX_M_S, "m/s")
         table_prob = next((p for p in _HIGH_ALT_SIGMA_FT_S if math.isclose(p, self.prob)), None)
         _require(self.spec, "prob", self.prob, table_prob is not None,
                  "one of " + " ".join(f"{p:g}" for p in _HIGH_ALT_SIGMA_FT_S))
@@ -294,7 +342,7 @@ class DrydenWind:
         return self.length_m / self.v_m_s
 
     def sample(self, duration_s: float, dt_s: float) -> np.ndarray:
-        """offset + scale * u_g(t_k) [m/s], clipped at 0."""
+        """offset + scale * u_g(t_k) [m/s], clipped at 0; SpecError if it exceeds WIND_MAX_M_S."""
         n = len(_time_grid(self.spec, duration_s, dt_s))
         hold = max(1, round(self.ts / dt_s))
         one_minus_a = -math.expm1(-dt_s / self.tau_s)  # ZOH pole a = exp(-dt / tau)
@@ -304,7 +352,8 @@ class DrydenWind:
         noise = rng.standard_normal(-(-n // hold))[np.arange(n) // hold]
         y = lfilter([0.0, one_minus_a], [1.0, one_minus_a - 1.0], noise, zi=[y0])[0]
         u_g = y * (self.sigma_u_m_s / math.sqrt(var_mean))
-        return np.maximum(self.offset + self.scale * u_g, 0.0)
+        u = np.maximum(self.offset + self.scale * u_g, 0.0)
+        return check_wind_samples(f"wind {self.spec!r}", u, dt_s)
 
 
 @dataclass(frozen=True)
@@ -328,9 +377,9 @@ class KaimalWind:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        _require(self.spec, "mean", self.mean, self.mean > 0, "> 0")
-        _require(self.spec, "ti", self.ti, 0.05 <= self.ti <= 0.6, "within 0.05 .. 0.6")
-        _require(self.spec, "z", self.z, self.z > 0, "> 0")
+        _within(self.spec, "mean", self.mean, *KAIMAL_MEAN_RANGE_M_S, "m/s")
+        _within(self.spec, "ti", self.ti, *KAIMAL_TI_RANGE)
+        _within(self.spec, "z", self.z, *KAIMAL_Z_RANGE_M, "m")
 
     @property
     def sigma_m_s(self) -> float:
@@ -348,7 +397,7 @@ class KaimalWind:
         return 4.0 * self.sigma_m_s**2 * t_l / (1.0 + 6.0 * np.asarray(f_hz) * t_l) ** (5.0 / 3.0)
 
     def sample(self, duration_s: float, dt_s: float) -> np.ndarray:
-        """mean + u'(t_k) [m/s], clipped at 0."""
+        """mean + u'(t_k) [m/s], clipped at 0; SpecError if it exceeds WIND_MAX_M_S."""
         n = len(_time_grid(self.spec, duration_s, dt_s))
         period = scipy.fft.next_fast_len(n, real=True)
         f = scipy.fft.rfftfreq(period, dt_s)[1:]
@@ -357,7 +406,8 @@ class KaimalWind:
             amplitude[-1] = 0.0  # the Nyquist bin cannot carry a random phase
         phase = np.random.default_rng(self.seed).uniform(0.0, 2.0 * np.pi, len(f))
         spectrum = np.concatenate(([0.0], 0.5 * period * amplitude * np.exp(1j * phase)))
-        return np.maximum(self.mean + scipy.fft.irfft(spectrum, period)[:n], 0.0)
+        u = np.maximum(self.mean + scipy.fft.irfft(spectrum, period)[:n], 0.0)
+        return check_wind_samples(f"wind {self.spec!r}", u, dt_s)
 
 
 @dataclass(frozen=True, eq=False)
@@ -420,5 +470,13 @@ def _read_wind_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
             raise fail(number, f"time {t[k]:g} s is not after the previous {t[k - 1]:g} s "
                                "(t must strictly increase)")
         if u[k] < 0:
-            raise fail(number, f"negative wind speed {u[k]:g} m/s")
+            raise fail(number, f"negative wind speed {u[k]:g} m/s "
+                               f"(valid: 0 .. {WIND_MAX_M_S:g} m/s)")
+        if u[k] > WIND_MAX_M_S:
+            raise fail(number, f"wind speed {u[k]:g} m/s is above the model's "
+                               f"{WIND_MAX_M_S:g} m/s (valid: 0 .. {WIND_MAX_M_S:g} m/s)")
+        if k and u[k - 1] - u[k] > FILE_MAX_FALL_M_S2 * (t[k] - t[k - 1]):
+            raise fail(number, f"the wind falls from {u[k - 1]:g} to {u[k]:g} m/s in "
+                               f"{t[k] - t[k - 1]:g} s, faster than {FILE_MAX_FALL_M_S2:g} m/s "
+                               "per s (the rotor cannot follow; spread the fall over more time)")
     return t, u

@@ -78,12 +78,14 @@ def test_sine_values() -> None:
     assert u[40] == pytest.approx(11.818594853651363, abs=1e-12)  # t = 10 s: 10 + 2 sin(2)
 
 
-def test_sine_is_clipped_at_zero() -> None:
+def test_sine_never_goes_negative() -> None:
+    """amp <= mean (a sine that would go negative is refused, see the bad specs below): at
+    amp = mean the wind just touches 0 at the troughs and is never clipped."""
     t = np.arange(101) * 0.1
-    u = parse_wind("sine:1,2,1").sample(10, 0.1)
-    raw = 1 + 2 * np.sin(t)
-    assert u.min() == 0.0 and (raw < 0).any()
-    np.testing.assert_allclose(u, np.maximum(raw, 0), rtol=0, atol=1e-12)
+    u = parse_wind("sine:2,2,1").sample(10, 0.1)
+    raw = 2 + 2 * np.sin(t)
+    assert u.min() >= 0.0 and raw.min() < 0.01
+    np.testing.assert_allclose(u, raw, rtol=0, atol=1e-12)
 
 
 # --- Dryden: MIL-F-8785C parameters -----------------------------------------------------------
@@ -249,27 +251,27 @@ def test_missing_file_is_refused(tmp_path: Path) -> None:
     ("step", "expected 1 comma-separated number(s)"),
     ("step:10,2", "expected 1 comma-separated number(s)"),
     ("step:ten", "the amplitude 'ten' is not a number"),
-    ("step:-1", "the amplitude must be >= 0, got -1"),
+    ("step:-1", "the amplitude must be within 0 .. 40 m/s, got -1"),
     ("step:nan", "the amplitude must be finite"),
     ("sine:10,2", "expected 3 comma-separated number(s) (mean, amp, omega), got 2"),
-    ("sine:10,-2,0.2", "amp must be >= 0"),
+    ("sine:10,-2,0.2", "amp must be within 0 .. mean = 10 m/s"),
     ("dryden:sed=3", "unknown key 'sed' (keys: seed, h_m, v_m_s, w20, prob, ts, scale, offset)"),
     ("dryden:seed=3,seed=4", "key 'seed' given twice"),
     ("dryden:seed", "expected KEY=VALUE, got 'seed'"),
     ("dryden:seed=3,", "expected KEY=VALUE, got ''"),
-    ("dryden:seed=-1", "seed must be a non-negative integer, got '-1'"),
-    ("dryden:seed=1.5", "seed must be a non-negative integer"),
+    ("dryden:seed=-1", "seed must be an integer within 0 .. 4294967295, got '-1'"),
+    ("dryden:seed=1.5", "seed must be an integer within 0 .. 4294967295"),
     ("dryden:prob=0.05", "prob must be one of 0.2 0.1 0.01 0.001 0.0001 1e-05 1e-06"),
     ("dryden:h_m=2", "h_m must be within 3.048 .. 24384 m"),
     ("dryden:h_m=30000", "h_m must be within"),
-    ("dryden:v_m_s=0", "v_m_s must be > 0"),
-    ("dryden:ts=0", "ts must be > 0"),
-    ("dryden:scale=-0.7", "scale must be >= 0"),
+    ("dryden:v_m_s=0", "v_m_s must be within 1 .. 40 m/s, got 0"),
+    ("dryden:ts=0", "ts must be within 0.1 .. 3600 s, got 0"),
+    ("dryden:scale=-0.7", "scale must be within 0 .. 5, got -0.7"),
     ("kaimal:ti=0.25", "missing required key(s) mean"),
     ("kaimal:mean=8", "missing required key(s) ti"),
-    ("kaimal:mean=8,ti=0.7", "ti must be within 0.05 .. 0.6, got 0.7"),
-    ("kaimal:mean=0,ti=0.2", "mean must be > 0"),
-    ("kaimal:mean=8,ti=0.2,z=-10", "z must be > 0"),
+    ("kaimal:mean=8,ti=0.7", "ti must be within 0.05 .. 0.35, got 0.7"),
+    ("kaimal:mean=0,ti=0.2", "mean must be within 0.5 .. 10 m/s, got 0"),
+    ("kaimal:mean=8,ti=0.2,z=-10", "z must be within 1 .. 150 m, got -10"),
     ("kaimal:mean=8,ti=0.2,h_m=10", "unknown key 'h_m' (keys: mean, ti, z, seed)"),
     ("file:", "expected file:PATH.csv"),
 ])
