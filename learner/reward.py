@@ -20,7 +20,9 @@ The paper reward is computed from the simulator's metric ``power_deficit_sq_W2s`
 of (P_star - P_aero)^2, accumulated by the rollout kernel without a trace), the energy reward from
 the metric energy_elec_J: mean_t P_elec = E_elec / T. The learner never reads the
 plant's equations. Every call draws fresh sensor-noise seeds from the chain's RNG, so J-hat is a
-random estimate (the pseudo-marginal setting); log J is never exponentiated.
+random estimate (the pseudo-marginal setting); log J is never exponentiated. As the MH target,
+a theta outside the policy's valid values or a rollout the plant model cannot integrate
+(docs/plant-model.md, Valid ranges) has log J-hat = -inf: the proposal is rejected.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.policies import rbf_policy
+from dbc.errors import SpecError
 from learner.simulator import Scenario
 from plant_emulator.noise import NoiseStream
 from plant_emulator.params import P_J, PlantParams, p_star_w
@@ -145,5 +148,8 @@ class RolloutTarget:
             seeds = [int(s) for s in rng.integers(1, 2**31 - 1, size=len(self.scenarios))]
         else:
             seeds = [0] * len(self.scenarios)
-        val = self.evaluate(theta, seeds)
+        try:
+            val = self.evaluate(theta, seeds)
+        except SpecError:  # a theta the policy refuses, or a rollout the model cannot integrate
+            return -math.inf  # (NumericalFailure): zero likelihood, the proposal is rejected
         return val if math.isfinite(val) else -math.inf

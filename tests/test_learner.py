@@ -208,3 +208,15 @@ def test_stage3_refuses_evaluation_seeds():
     check_training_winds(["dryden:seed=1000", "kaimal:mean=8,ti=0.25,seed=1234", "step:8"])
     with pytest.raises(SpecError):
         check_training_winds(["dryden:seed=3"])
+
+
+def test_a_proposal_the_policy_refuses_has_zero_likelihood_not_an_error():
+    from controller.policies import THETA_S0
+    from learner.reward import RewardSettings, RolloutTarget
+
+    target = RolloutTarget(["step:10"], 5.0, settings=RewardSettings("energy"))
+    rng = np.random.default_rng(1)
+    theta = np.array(THETA_S0, dtype=float)
+    assert math.isfinite(target(theta, rng))
+    theta[0] = 1e-9  # below the valid sigma range of controller.policies.theta_problem
+    assert target(theta, rng) == -math.inf
