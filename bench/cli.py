@@ -7,6 +7,7 @@ import importlib
 import sys
 
 from bench.commands import VERBS
+from bench.commands.common import EXIT_TERMINATED, interrupt_status, sigterm_as_interrupt
 from dbc.errors import SpecError
 
 
@@ -35,11 +36,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except SpecError as exc:
-        sys.stderr.write(f"bench {args.verb}: error: {exc}\n")
-        return 2
-    except KeyboardInterrupt:
-        sys.stderr.write(f"bench {args.verb}: interrupted\n")
-        return 130
+    # SIGTERM (what `timeout` and CI runners send) stops a verb as Ctrl-C does; exit status 143
+    with sigterm_as_interrupt():
+        try:
+            return int(args.func(args) or 0)
+        except SpecError as exc:
+            sys.stderr.write(f"bench {args.verb}: error: {exc}\n")
+            return 2
+        except KeyboardInterrupt:
+            status = interrupt_status()
+            how = "terminated (SIGTERM)" if status == EXIT_TERMINATED else "interrupted"
+            sys.stderr.write(f"bench {args.verb}: {how}\n")
+            return status

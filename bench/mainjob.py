@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from bench.orchestration.probe import probe_bus
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from controller.thetas import shipped_theta_path
@@ -108,21 +109,34 @@ def plot_logs(logs: dict[str, list[str]], wind: str, path: Path) -> Path:
     return path
 
 
+def main_files() -> tuple[str, ...]:
+    """The files :func:`main_job` writes into its folder."""
+    return ("summary.md", "summary.json", "response.png",
+            *(f"{c}.mcap" for c in (learned_controller(), "mppt1")))
+
+
 def main_job(out: Path, wind: str, duration_s: float, seed: int) -> MainReport:
-    """The runs (a progress bar on stderr, and the bus's notice line if it has one), the files."""
-    out.mkdir(parents=True, exist_ok=True)
+    """The runs (a progress bar on stderr, and the bus's notice line if it has one), the files.
+
+    Every input is checked (the scenario built, the bus opened and closed once) before ``out``
+    is created. An interrupted bus run (Ctrl-C, SIGTERM) ends the job: KeyboardInterrupt, with
+    that run's log finished."""
     bus = resolve_bus()
+    scenario = BenchSpec(wind, "kw2", duration_s, seed=seed).scenario()
+    probe_bus(bus)
+    out.mkdir(parents=True, exist_ok=True)
     if bus.notice:
         print(bus.notice, file=sys.stderr)
     on_bus = [learned_controller(), "mppt1"]
     rows: dict[str, dict] = {}
     logs: dict[str, list[str]] = {}
-    scenario = BenchSpec(wind, "kw2", duration_s, seed=seed).scenario()
     steps = [(c, "bus") for c in on_bus] + [("kw2", "offline"), ("oracle", "offline")]
     for controller, where in tqdm(steps, desc="runs", unit="run", file=sys.stderr):
         if where == "bus":
             spec = BenchSpec(wind, controller, duration_s, seed=seed)
             m = run_bench(spec, bus, log=str(out / f"{controller}.mcap"), scenario=scenario)
+            if m["interrupted"]:
+                raise KeyboardInterrupt
             offline = scenario.run(controller).metrics
             m["offline_energy_elec_rel_diff"] = (m["energy_elec_J"] / offline["energy_elec_J"] - 1)
             logs[controller] = m["log"]

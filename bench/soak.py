@@ -72,7 +72,6 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
@@ -178,15 +177,3 @@ def soak(hours: float, bus, wind: str = "dryden:seed=1", controller: str = "rlmc
         "samples": monitor.samples,
     }
 
-
-def writable_dir(path: str | Path) -> Path:
-    """Create ``path`` if needed and prove it writable (before a long run); SpecError if not."""
-    out = Path(path)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".soak-write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise SpecError(f"cannot write to --out {path}: {exc.strerror or exc}") from None
-    return out

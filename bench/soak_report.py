@@ -83,8 +83,13 @@ def summary_md(summary: dict) -> str:
     return "\n".join(lines)
 
 
+OUTPUT_FILES = ("resources.csv", "resources.png", "summary.json", "summary.md")
+
+
 def write_outputs(summary: dict, samples: list[Sample], out: Path) -> list[Path]:
-    """Write the four files into ``out``; returns their paths."""
+    """Write the four files (OUTPUT_FILES) into ``out``, created here (at the end of the run:
+    bad input never leaves an empty folder); returns their paths."""
+    out.mkdir(parents=True, exist_ok=True)
     title = (f"{summary['wind']}, {summary['controller']}, faults {summary['fault_profile']}, "
              f"{summary['bus']['interface']} ({summary['bus']['nodes']})")
     paths = [write_csv(samples, out / "resources.csv"),

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import logging
 import math
+import warnings
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -22,13 +25,38 @@ def _finite(x: float) -> float | None:
     return float(x) if x is not None and math.isfinite(float(x)) else None
 
 
+@contextmanager
+def _quiet_arviz():
+    """ArviZ (yielded), with its own noise kept off the terminal: its once-a-day FutureWarning on
+    import (the coming refactor), its "Shape validation failed" log line for a single chain (R-hat
+    is then computed on the split chain, as chain_diagnostics says), and the RuntimeWarnings of
+    R-hat on a chain that never moved (NaN, reported as null)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        import arviz as az
+
+        # ArviZ's logger is its own Logger instance (arviz._log), not logging.getLogger("arviz")
+        logger = getattr(az, "_log", None) or logging.getLogger("arviz")
+        level = logger.level
+        logger.setLevel(logging.ERROR)
+        try:
+            with np.errstate(all="ignore"):
+                yield az
+        finally:
+            logger.setLevel(level)
+
+
 def chain_diagnostics(chains: list[Chain], burn_frac: float = 0.5) -> dict:
     """Acceptance per chain; R-hat (rank-normalised) and bulk ESS per parameter on the second half.
 
     With one chain R-hat is computed by ArviZ on the split chain.
     """
-    import arviz as az
+    with _quiet_arviz() as az:
+        return _chain_diagnostics(az, chains, burn_frac)
 
+
+def _chain_diagnostics(az, chains: list[Chain], burn_frac: float) -> dict:
     samples = np.stack([c.samples[1:] for c in chains])          # (chains, draws, d)
     n = samples.shape[1]
     kept = samples[:, int(n * burn_frac):, :]

@@ -178,6 +178,10 @@ def _windows_of(cfg: RelearnConfig
                 raise SpecError(f"log {run.name} was recorded on the evaluation wind '{wind}' "
                                 "(random winds with seed < 1000 judge controllers): relearn on "
                                 "training winds, or pass --allow-evaluation-winds") from None
+        if not run.complete:  # said on the console too, not only in report.json's runs
+            warnings.append(f"log {run.name} was cut short (no MCAP summary or footer: its "
+                            f"recorder did not finish); using its first "
+                            f"{run.n_ticks * DT_TICK_S:.1f} s")
         knobs = run.metadata.get("plant", "")
         if knobs and knobs != cfg.plant:
             warnings.append(f"log {run.name} ran the plant with knobs '{knobs}'; the learner "

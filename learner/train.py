@@ -12,6 +12,7 @@ noise on); every chain is kept in chains_S<k>.npz.
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +27,7 @@ from learner.diagnostics import chain_diagnostics, trace_plot
 from learner.mh import POINT_ESTIMATE_LAST, Chain
 from learner.parallel import run_chains
 from learner.reward import RewardSettings, RolloutTarget
-from plant_emulator.params import PlantParams
+from plant_emulator.params import PlantParams, check_memory
 from plant_emulator.wind import parse_wind
 
 STAGE_WINDS = {
@@ -57,16 +58,33 @@ def expand_to_rich(theta: np.ndarray) -> np.ndarray:
     return np.concatenate((theta[:6], np.repeat(theta[6:12], 6)))
 
 
-def check_mh_settings(iterations: int | None, chains: int, step: float | None) -> None:
-    """SpecError for MH settings a chain cannot run with (None: the stage's default)."""
+# Memory of one chain per MH iteration [bytes]: samples (8 per parameter, the rich policy's
+# 42 at most), kept and proposed log J, step (8 each), accepted (1); three copies of every chain
+# are alive at the end (the worker's, its pickle, the parent's).
+CHAIN_BYTES_PER_ITERATION = 8 * max(THETA_SIZES.values()) + 25
+CHAIN_COPIES = 3
+
+
+def check_mh_settings(iterations: int | None, chains: int, step: float | None,
+                      q: float | None = None) -> None:
+    """SpecError for MH settings a chain cannot run with (None: the default), the one rule of
+    `bench train` and `bench relearn`: iterations >= POINT_ESTIMATE_LAST, chains >= 1, step and
+    q finite and > 0, and the chains' samples within this machine's memory."""
 
     if iterations is not None and iterations < POINT_ESTIMATE_LAST:
         raise SpecError(f"--iterations must be >= {POINT_ESTIMATE_LAST} (the point estimate is "
                         f"the last-{POINT_ESTIMATE_LAST} mean)")
     if chains < 1:
         raise SpecError("--chains must be >= 1")
-    if step is not None and not step > 0:
-        raise SpecError("--step must be > 0")
+    if step is not None and not (math.isfinite(step) and step > 0):
+        raise SpecError(f"--step must be a finite number > 0, got {step:g}")
+    if q is not None and not (math.isfinite(q) and q > 0):
+        raise SpecError(f"--q must be a finite number > 0, got {q:g}")
+    if iterations is not None:
+        need_mb = iterations * chains * CHAIN_BYTES_PER_ITERATION * CHAIN_COPIES / 1e6
+        check_memory(need_mb, f"--iterations {iterations} with --chains {chains}",
+                     f"{CHAIN_BYTES_PER_ITERATION * CHAIN_COPIES} bytes per iteration and chain "
+                     "for the samples")
 
 
 def check_training_winds(winds: list[str]) -> None:

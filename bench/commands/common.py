@@ -1,13 +1,23 @@
-"""Options shared by several verbs (wind, controller, plant knobs, noise, seed) in one place."""
+"""Options shared by several verbs (wind, controller, plant knobs, noise, seed) in one place,
+and the one rule for what a verb writes (:func:`check_outputs`, :func:`writing`)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
+import shutil
+import signal
 import sys
+import tempfile
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
 
-from plant_emulator.params import PlantParams
+from dbc.errors import SpecError
+from plant_emulator.params import PlantParams, check_seed
 
 
 def positive_number(unit: str):
@@ -26,6 +36,25 @@ def positive_number(unit: str):
 
 
 positive_seconds = positive_number("s")
+
+
+def seed_number(text: str) -> int:
+    """An argparse type: a seed, an integer 0 .. 2**32 - 1 (plant_emulator.params.check_seed)."""
+    try:
+        return check_seed(text, "seed")
+    except SpecError as exc:  # argparse's line names the option: "argument --seed: must be ..."
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("seed ")) from None
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (--processes, counts)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
+    return value
 
 
 def after_dashes(argv: list[str]) -> list[str]:
@@ -47,7 +76,7 @@ def add_scenario_args(parser: argparse.ArgumentParser, duration_default: float |
     parser.add_argument("--plant", default="", metavar="K=V,...",
                         help="variation knobs: cp_amp, tsr_scale, friction, inertia")
     parser.add_argument("--noise", choices=("on", "off"), default="on", help="sensor noise")
-    parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    parser.add_argument("--seed", type=seed_number, default=0, help="sensor-noise seed")
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
 
@@ -64,3 +93,177 @@ def print_metrics(metrics: dict, as_json: bool, keys: tuple[str, ...] | None = N
         value = metrics[key]
         text = f"{value:.6g}" if isinstance(value, float) else str(value)
         print(f"  {key:<22} {text}")
+
+
+# ---- what a verb writes: one rule for every verb -------------------------------------------------
+
+PLOT_SUFFIXES = (".png", ".svg", ".pdf")
+
+
+@dataclass(frozen=True)
+class Output:
+    """A path a verb writes: ``kind`` "file" (with the ``suffixes`` it may end in, if any) or
+    "dir" (with the names of the files it ``writes`` into it)."""
+
+    option: str                     # "--plot", "--out", ...: how the messages name it
+    path: str | Path
+    kind: str = "file"
+    suffixes: tuple[str, ...] = ()
+    writes: tuple[str, ...] = ()
+
+
+def spec_files(*specs: str | None) -> list[str]:
+    """The files a wind or controller spec reads (``file:PATH.csv``, ``rbf:PATH.json``)."""
+    files = []
+    for spec in specs:
+        for prefix in ("file:", "rbf:"):
+            if spec and spec.startswith(prefix) and len(spec) > len(prefix):
+                files.append(spec[len(prefix):])
+    return files
+
+
+def _problem(exc: OSError) -> str:
+    return (exc.strerror or str(exc)).lower()
+
+
+def _nearest_existing(path: Path) -> Path:
+    while not os.path.lexists(path) and path != path.parent:
+        path = path.parent
+    return path
+
+
+def _probe_dir(option: str, shown: str | Path, folder: Path) -> None:
+    """SpecError unless a file can be created in ``folder`` (created and removed at once)."""
+    try:
+        fd, name = tempfile.mkstemp(prefix=".bench-write-test-", dir=folder)
+    except OSError as exc:
+        raise SpecError(f"{option} {shown}: cannot write in {folder} ({_problem(exc)})") from None
+    os.close(fd)
+    os.unlink(name)
+
+
+def _check_one(out: Output) -> None:
+    path = Path(out.path)
+    shown = out.path
+    if out.kind == "file":
+        if out.suffixes and path.suffix.lower() not in out.suffixes:
+            ext = f"unknown extension '{path.suffix}'" if path.suffix else "no extension"
+            raise SpecError(f"{out.option} {shown}: {ext} (use {' or '.join(out.suffixes)})")
+        if path.is_dir():
+            raise SpecError(f"{out.option} {shown}: is a directory")
+        if path.exists() and not path.is_file():
+            raise SpecError(f"{out.option} {shown}: not a regular file")
+    elif path.exists() and not path.is_dir():
+        raise SpecError(f"{out.option} {shown}: exists and is not a directory")
+    folder = _nearest_existing(path if out.kind == "dir" else path.parent)
+    if not folder.is_dir():
+        raise SpecError(f"{out.option} {shown}: {folder} is not a directory")
+    _probe_dir(out.option, shown, folder)
+    if out.kind == "file" and path.exists():
+        try:  # opened for writing and closed at once: the file is not changed
+            os.close(os.open(path, os.O_WRONLY | os.O_APPEND))
+        except OSError as exc:
+            raise SpecError(f"{out.option} {shown}: cannot write it ({_problem(exc)})") from None
+
+
+def check_outputs(outputs: Iterable[Output], inputs: Iterable[str | Path] = ()) -> None:
+    """The one rule for what a verb writes, checked before any work; creates nothing.
+
+    Every output must be writable: a file output not a directory, ending in one of its
+    ``suffixes``, in a folder that exists or can be created (the nearest existing ancestor is a
+    directory this process can create files in: a probe file is created and removed); a folder
+    output not an existing file. No output may be an input or another output: paths are compared
+    resolved (symlinks and ``..`` followed), and a folder output's files (``writes``) count too.
+    SpecError (one line, naming the option) otherwise.
+    """
+    outputs = [o for o in outputs if o.path not in (None, "")]
+    given = [(str(p), Path(p).resolve()) for p in inputs if p not in (None, "")]
+    seen: dict[Path, str] = {}
+    for out in outputs:
+        base = Path(out.path).resolve()
+        written = [base] + [base / name for name in out.writes]
+        for shown, resolved in given:
+            if resolved in written:
+                what = (f" (it writes {resolved.name} there)" if resolved != base else
+                        "" if shown == str(out.path) else f" ({shown})")
+                raise SpecError(f"{out.option} {out.path}: is also an input{what}; refusing to "
+                                "overwrite it")
+        for path in written:
+            if path in seen:
+                raise SpecError(f"{out.option} {out.path}: the same path as {seen[path]}")
+        seen.update({path: f"{out.option} {out.path}" for path in written})
+    for out in outputs:
+        _check_one(out)
+
+
+def _remove(path: Path) -> None:
+    try:
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
+    except OSError:
+        pass
+
+
+@contextmanager
+def writing(outputs: Iterable[Output], inputs: Iterable[str | Path] = ()) -> Iterator[None]:
+    """:func:`check_outputs`, then the verb's work; if that work ends in a SpecError (exit
+    status 2), whatever did not exist before is removed again (the outermost missing folder of
+    each output, or the output itself): bad input leaves nothing behind. Interrupts keep what was
+    written (partial results, finished logs)."""
+    outputs = [o for o in outputs if o.path not in (None, "")]
+    check_outputs(outputs, inputs)
+    fresh = []
+    for out in outputs:
+        path = Path(os.path.abspath(out.path))
+        top = None
+        while not os.path.lexists(path) and path != path.parent:
+            top, path = path, path.parent
+        if top is not None:
+            fresh.append(top)
+    try:
+        yield
+    except SpecError:
+        for path in fresh:
+            _remove(path)
+        raise
+
+
+# ---- SIGTERM is Ctrl-C: the same clean stop, exit status 143 -------------------------------------
+
+EXIT_INTERRUPTED = 130   # SIGINT (Ctrl-C)
+EXIT_TERMINATED = 143    # SIGTERM (what `timeout` and CI runners send): 128 + 15
+
+_interrupt = {"status": EXIT_INTERRUPTED, "pid": None}
+
+
+def _on_sigterm(signum, frame) -> None:
+    if os.getpid() != _interrupt["pid"]:  # a forked worker: die as SIGTERM means
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)
+        return
+    _interrupt["status"] = EXIT_TERMINATED
+    raise KeyboardInterrupt("SIGTERM")
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """While inside: SIGTERM raises KeyboardInterrupt in the main thread, so every verb stops as
+    on Ctrl-C (bench run finishes its MCAP and prints its metrics); :func:`interrupt_status` is
+    then 143 instead of 130. Forked workers that inherit the handler die as before."""
+    _interrupt.update(status=EXIT_INTERRUPTED, pid=os.getpid())
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread: leave SIGTERM alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def interrupt_status() -> int:
+    """Exit status of an interrupted verb: 143 after SIGTERM, 130 after Ctrl-C."""
+    return _interrupt["status"]

@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import argparse
 
-from bench.commands.common import positive_seconds
+from bench.commands.common import Output, positive_int, positive_seconds, seed_number, writing
 
+REPORT_FILES = ("report.json", "chains.npz", "trace.png", "windows.png")  # learner/relearn.py
 REASONS = {"missing_ticks": "missing ticks", "safe_law_ticks": "safe law",
            "protection_ticks": "protection", "fault_latched": "a fault latched"}
 
@@ -37,7 +38,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                    help="window length, simulated seconds (default 150)")
     p.add_argument("--iterations", type=int, default=300, help="MH iterations per chain (300)")
     p.add_argument("--chains", type=int, default=2, help="parallel chains (default 2)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=seed_number, default=1)
     p.add_argument("--reward", choices=["energy", "paper"], default="energy",
                    help="energy (default, the shipped thetas' reward) or paper")
     p.add_argument("--q", type=float, default=None,
@@ -58,7 +59,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                    help="report directory (default OUT without .json + .report)")
     p.add_argument("--allow-evaluation-winds", action="store_true",
                    help="accept logs of random winds with seeds < 1000 (reserved for evaluation)")
-    p.add_argument("--processes", type=int, default=None)
+    p.add_argument("--processes", type=positive_int, default=None)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.set_defaults(func=run)
@@ -85,13 +86,30 @@ def _command(args: argparse.Namespace) -> str:
     return shlex.join(parts)
 
 
+def _inputs(args: argparse.Namespace) -> list:
+    """What relearn reads: every log with its rotated parts, and the input theta file."""
+    from controller.thetas import shipped_theta_path
+    from dbc.errors import SpecError
+    from dbc.mcap_format import rotated_files
+
+    files = [f for log in args.log for f in [log, *rotated_files(log)]]
+    if args.theta != "rlmcmc":
+        return files + [args.theta]
+    try:
+        return files + [shipped_theta_path()]
+    except SpecError:
+        return files  # no shipped theta: relearn says so
+
+
 def run(args: argparse.Namespace) -> int:
     import json
     import sys
     from collections import Counter
 
     from learner.relearn import RelearnConfig, relearn
+    from learner.train import check_mh_settings
 
+    check_mh_settings(args.iterations, args.chains, args.step, args.q)  # train's rule too
     cfg = RelearnConfig(
         logs=args.log, theta=args.theta, out=args.out, window_s=args.window,
         iterations=args.iterations, chains=args.chains, seed=args.seed, reward=args.reward,
@@ -99,7 +117,10 @@ def run(args: argparse.Namespace) -> int:
         plant=args.plant, smoothing=args.smoothing, max_windows=args.max_windows,
         report=args.report, allow_evaluation_winds=args.allow_evaluation_winds,
         processes=args.processes, progress=not args.no_progress, command=_command(args))
-    report = relearn(cfg)
+    outputs = [Output("--out", cfg.out), Output("--report", cfg.report_dir, "dir",
+                                                 writes=REPORT_FILES)]
+    with writing(outputs, _inputs(args)):  # no output may be a log or the input theta
+        report = relearn(cfg)
     for text in report["warnings"]:
         sys.stderr.write(f"bench relearn: warning: {text}\n")
     if args.json:

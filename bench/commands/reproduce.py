@@ -13,6 +13,13 @@ winds in the full protocol; all: everywhere; none: skip it.
 
 from __future__ import annotations
 
+from bench.commands.common import Output, positive_int, writing
+
+REPORT_FILES = ("report.md", "results.json", "onset_step10.png", "dryden_seed1.png",
+                "ten_seeds_energy_error.png")
+STAGES = ("S1", "S2", "S3")
+TAKEN = ("S0", *STAGES, "rlmcmc", "kw2", "mppt1", "mppt2", "oracle")
+
 
 def add_subparser(subparsers) -> None:
     import argparse
@@ -27,7 +34,7 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--extra", action="append", default=[], metavar="NAME=THETA.json",
                    help="another theta to report beside the stages (e.g. rich=out/rich/theta_S3.json)")
     p.add_argument("--oracle", choices=["auto", "all", "none"], default="auto")
-    p.add_argument("--processes", type=int, default=None)
+    p.add_argument("--processes", type=positive_int, default=None)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -35,6 +42,7 @@ def add_subparser(subparsers) -> None:
 def run(args) -> int:
     from pathlib import Path
 
+    from controller.thetas import DATA_DIR, load_theta
     from dbc.errors import SpecError
     from learner.report import reproduce
 
@@ -43,15 +51,26 @@ def run(args) -> int:
         name, sep, path = item.partition("=")
         if not sep or not name or not path:
             raise SpecError(f"--extra '{item}': expected NAME=THETA.json")
-        if name in ("S0", "S1", "S2", "S3", "rlmcmc", "kw2", "mppt1", "mppt2", "oracle"):
+        if name in TAKEN:
             raise SpecError(f"--extra name '{name}' is taken")
-        if not Path(path).exists():
-            raise SpecError(f"--extra '{item}': no such file {path}")
+        if name in extra:
+            raise SpecError(f"--extra name '{name}' given twice")
+        load_theta(path)  # a missing or bad theta file: one line, before the folder exists
         extra[name] = path
     if args.thetas and not Path(args.thetas).is_dir():
         raise SpecError(f"--thetas {args.thetas}: not a directory")
-    r = reproduce(Path(args.out), quick=args.quick, theta_dir=Path(args.thetas) if args.thetas else None,
-                  extra=extra, processes=args.processes, progress=not args.no_progress,
-                  oracle=args.oracle)
+    theta_dir = Path(args.thetas) if args.thetas else DATA_DIR
+    stages = [theta_dir / f"theta_{s}.json" for s in STAGES]
+    for path in stages:
+        if path.exists():
+            load_theta(path)
+    if not stages[1].exists():
+        raise SpecError(f"no theta_S2.json in {theta_dir} (run `bench train --stage all` first)")
+    out = [Output("--out", args.out, "dir", writes=REPORT_FILES)]
+    with writing(out, [*stages, *extra.values()]):
+        r = reproduce(Path(args.out), quick=args.quick,
+                      theta_dir=Path(args.thetas) if args.thetas else None, extra=extra,
+                      processes=args.processes, progress=not args.no_progress,
+                      oracle=args.oracle)
     print(f"report: {Path(args.out) / 'report.md'} ({r['wall_s']:.0f} s)")
     return 0

@@ -15,7 +15,15 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bench.commands.common import add_scenario_args, positive_seconds, print_metrics
+from bench.commands.common import (
+    Output,
+    add_scenario_args,
+    interrupt_status,
+    positive_seconds,
+    print_metrics,
+    spec_files,
+    writing,
+)
 from bench.commands.push import add_key_file_arg
 
 
@@ -29,7 +37,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                         help="lockstep: simulated time advances per answered tick (default); "
                              "realtime: the plant runs against the wall clock")
-    parser.add_argument("--log", metavar="FILE.mcap", help="record the bus (bench/recorder.py)")
+    parser.add_argument("--log", metavar="FILE.mcap",
+                        help="record the bus to FILE.mcap (bench/recorder.py)")
     parser.add_argument("--nodes", choices=("auto", "threads", "processes"), default="auto",
                         help="auto: threads on 'virtual', separate processes otherwise")
     parser.add_argument("--lockstep-timeout", type=positive_seconds, default=0.25, metavar="S",
@@ -40,6 +49,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from bench.orchestration.probe import probe_bus
     from bench.orchestration.runner import run_bench
     from bench.orchestration.spec import BenchSpec
     from controller.specs import parse_controller
@@ -53,12 +63,17 @@ def run(args: argparse.Namespace) -> int:
     parse_controller(args.controller)  # bad specs: one line, exit 2, before any node starts
     scenario = spec.scenario()
     threads = bus.node_threads(args.nodes)
-    if bus.notice:
-        sys.stderr.write(bus.notice + "\n")
-    elif threads:
-        sys.stderr.write(f"bench run: nodes run as threads of this process on {bus.describe()}\n")
-    result = run_bench(spec, bus, log=args.log, nodes=args.nodes, scenario=scenario)
+    log = [Output("--log", args.log, suffixes=(".mcap",))]
+    inputs = spec_files(args.wind, args.controller) + [key_file]
+    with writing(log, inputs):  # checked before any node starts
+        probe_bus(bus)  # opened and closed once here: one line if it cannot open
+        if bus.notice:
+            sys.stderr.write(bus.notice + "\n")
+        elif threads:
+            sys.stderr.write(f"bench run: nodes run as threads of this process on "
+                             f"{bus.describe()}\n")
+        result = run_bench(spec, bus, log=args.log, nodes=args.nodes, scenario=scenario)
     if not args.json:
         result = {k: v for k, v in result.items() if k != "nodes"}
     print_metrics(result, args.json)
-    return 130 if result["interrupted"] else 0
+    return interrupt_status() if result["interrupted"] else 0

@@ -5,30 +5,43 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bench.commands.common import add_scenario_args, plant_from_args, print_metrics
+from bench.commands.common import (
+    PLOT_SUFFIXES,
+    Output,
+    add_scenario_args,
+    plant_from_args,
+    print_metrics,
+    spec_files,
+    writing,
+)
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("simulate", help="offline run: plant + estimator + policy",
                                    description=__doc__)
     add_scenario_args(parser, duration_default=150.0)
-    parser.add_argument("--plot", metavar="FILE.png", help="time-response figure")
+    parser.add_argument("--plot", metavar="FILE.png",
+                        help="time-response figure (.png, .svg or .pdf)")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from controller.specs import parse_controller
     from learner.simulator import Scenario
 
-    plant = plant_from_args(args)
-    scenario = Scenario(args.wind, args.duration, plant, seed=args.seed)
-    result = scenario.run(args.controller, record=bool(args.plot))
-    metrics = dict(result.metrics, wind=args.wind, seed=args.seed, noise=args.noise)
-    if args.plot:
-        from bench.plots import time_response
+    plot = [Output("--plot", args.plot, suffixes=PLOT_SUFFIXES)]
+    with writing(plot, spec_files(args.wind, args.controller)):  # before the run, not after
+        plant = plant_from_args(args)
+        parse_controller(args.controller)
+        scenario = Scenario(args.wind, args.duration, plant, seed=args.seed)
+        result = scenario.run(args.controller, record=bool(args.plot))
+        metrics = dict(result.metrics, wind=args.wind, seed=args.seed, noise=args.noise)
+        if args.plot:
+            from bench.plots import time_response
 
-        path = time_response({result.metrics["controller"]: result}, plant, args.plot,
-                             title=f"{args.controller} on {args.wind}")
-        if not args.json:
-            print(f"plot: {path}", file=sys.stderr)
+            path = time_response({result.metrics["controller"]: result}, plant, args.plot,
+                                 title=f"{args.controller} on {args.wind}")
+            if not args.json:
+                print(f"plot: {path}", file=sys.stderr)
     print_metrics(metrics, args.json)
     return 0

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bench.commands.common import positive_number, positive_seconds
+from bench.commands.common import positive_number, positive_seconds, seed_number
 from bench.commands.push import add_key_file_arg
 
 
@@ -36,7 +36,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--plant", default="", metavar="K=V,...",
                         help="variation knobs: cp_amp, tsr_scale, friction, inertia")
     parser.add_argument("--noise", choices=("on", "off"), default="on", help="sensor noise")
-    parser.add_argument("--seed", type=int, default=1, help="sensor-noise seed (default 1)")
+    parser.add_argument("--seed", type=seed_number, default=1,
+                        help="sensor-noise seed (default 1)")
     parser.add_argument("--interface", metavar="NAME", help="python-can interface (as bench run)")
     parser.add_argument("--channel", metavar="CH", help="python-can channel (e.g. vcan0)")
     parser.add_argument("--nodes", choices=("auto", "threads", "processes"), default="auto",
@@ -48,9 +49,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.commands.common import print_metrics
-    from bench.soak import soak, validate, writable_dir
-    from bench.soak_report import TABLE_KEYS, write_outputs
+    from pathlib import Path
+
+    from bench.commands.common import Output, interrupt_status, print_metrics, spec_files, writing
+    from bench.orchestration.probe import probe_bus
+    from bench.soak import soak, validate
+    from bench.soak_report import OUTPUT_FILES, TABLE_KEYS, write_outputs
     from dbc.auth import controller_key_file
     from dbc.bus import resolve_bus
 
@@ -58,18 +62,20 @@ def run(args: argparse.Namespace) -> int:
     threads = bus.node_threads(args.nodes)
     validate(args.hours, args.wind, args.controller, args.plant, threads)
     key_file = controller_key_file(args.key_file)  # a bad key file: one line, exit 2
-    out = writable_dir(args.out)
-    if bus.notice:
-        sys.stderr.write(bus.notice + "\n")
-    summary = soak(args.hours, bus, wind=args.wind, controller=args.controller,
-                   faults=args.faults, seed=args.seed, noise=args.noise, plant=args.plant,
-                   lockstep_timeout_s=args.lockstep_timeout, nodes=args.nodes,
-                   key_file=key_file)
-    samples = summary.pop("samples")
-    paths = write_outputs(summary, samples, out)
+    out = [Output("--out", args.out, "dir", writes=OUTPUT_FILES)]
+    with writing(out, spec_files(args.wind, args.controller) + [key_file]):  # created at the end
+        probe_bus(bus)  # before the offline reference and any node
+        if bus.notice:
+            sys.stderr.write(bus.notice + "\n")
+        summary = soak(args.hours, bus, wind=args.wind, controller=args.controller,
+                       faults=args.faults, seed=args.seed, noise=args.noise, plant=args.plant,
+                       lockstep_timeout_s=args.lockstep_timeout, nodes=args.nodes,
+                       key_file=key_file)
+        samples = summary.pop("samples")
+        paths = write_outputs(summary, samples, Path(args.out))
     if args.json:
         print_metrics(summary, True)
     else:
         print_metrics(summary, False, TABLE_KEYS)
         print("wrote " + ", ".join(str(p) for p in paths))
-    return 130 if summary["interrupted"] else 0
+    return interrupt_status() if summary["interrupted"] else 0

@@ -15,6 +15,17 @@ from __future__ import annotations
 
 import argparse
 
+from bench.commands.common import (
+    Output,
+    positive_int,
+    positive_seconds,
+    seed_number,
+    spec_files,
+    writing,
+)
+
+STAGE_FILES = ("theta_S{k}.json", "chains_S{k}.npz", "diagnostics_S{k}.json", "trace_S{k}.png")
+
 
 def add_subparser(subparsers) -> None:
     p = subparsers.add_parser("train", help="RL-MCMC training stages (S1, S2, S3 site adaptation)",
@@ -24,7 +35,7 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--iterations", type=int, default=None,
                    help="MH iterations per chain (default 400 for S1/S2, 300 for S3)")
     p.add_argument("--chains", type=int, default=2, help="parallel chains (default 2)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=seed_number, default=1)
     p.add_argument("--out", default="out/train", help="output directory (default out/train)")
     p.add_argument("--policy", choices=["paper", "rich"], default="paper",
                    help="paper: 12 parameters; rich: a weight per node and input (42)")
@@ -41,10 +52,11 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--wind", action="append", default=None, metavar="SPEC",
                    help="training wind (repeatable) replacing the stage's default set; random "
                         "winds need seeds >= 1000")
-    p.add_argument("--duration", type=float, default=None, help="rollout length [s] per wind")
+    p.add_argument("--duration", type=positive_seconds, default=None,
+                   help="rollout length [s] per wind")
     p.add_argument("--init", default=None, help="theta file to start the first stage from")
     p.add_argument("--noise", choices=["on", "off"], default="on")
-    p.add_argument("--processes", type=int, default=None)
+    p.add_argument("--processes", type=positive_int, default=None)
     p.add_argument("--ship", action="store_true", help="copy the theta files to controller/data/")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
@@ -53,25 +65,50 @@ def add_subparser(subparsers) -> None:
 def run(args) -> int:
     from pathlib import Path
 
+    from controller.thetas import DATA_DIR, load_theta
     from learner.train import check_mh_settings
     from learner.train_stages import TrainPlan, train_stages
 
-    check_mh_settings(args.iterations, args.chains, args.step)
+    check_mh_settings(args.iterations, args.chains, args.step, args.q)
     out = Path(args.out)
     stages = (1, 2, 3) if args.stage == "all" else (int(args.stage),)
+    if args.init:
+        load_theta(args.init)
+    check_rollouts(stages, args)
+    names = tuple(name.format(k=k) for k in stages for name in STAGE_FILES)
+    outputs = [Output("--out", out, "dir", writes=names)]
+    if args.ship:
+        outputs.append(Output("--ship", DATA_DIR, "dir", writes=names[::len(STAGE_FILES)]))
     plan = TrainPlan(stages, out, iterations=args.iterations, chains=args.chains,
                      seed=args.seed, policy=args.policy, reward=args.reward, q=args.q,
                      step=args.step, adaptive=args.adaptive, rehearse=args.rehearse,
                      winds=args.wind, duration_s=args.duration, noise=args.noise == "on",
                      processes=args.processes, progress=not args.no_progress,
                      command="bench train " + _argv_of(args), init=args.init, ship=args.ship)
-    for done in train_stages(plan):
-        doc, diag = done.doc, done.diagnostics
-        print(f"S{done.stage}: log J {doc['log_J_theta0']:.4g} -> {doc['log_J']:.4g}, acceptance "
-              + " ".join(f"{a:.2f}" for a in doc["acceptance_all"])
-              + f", {diag['iterations_per_s']:.1f} it/s, R-hat max {diag.get('rhat_max') or 0:.2f}"
-              + f" -> {done.theta_path}")
+    with writing(outputs, [args.init, *spec_files(*(args.wind or []))]):
+        for done in train_stages(plan):
+            doc, diag = done.doc, done.diagnostics
+            print(f"S{done.stage}: log J {doc['log_J_theta0']:.4g} -> {doc['log_J']:.4g}, "
+                  "acceptance " + " ".join(f"{a:.2f}" for a in doc["acceptance_all"])
+                  + f", {diag['iterations_per_s']:.1f} it/s, R-hat max "
+                  + f"{diag.get('rhat_max') or 0:.2f} -> {done.theta_path}")
     return 0
+
+
+def check_rollouts(stages: tuple[int, ...], args) -> None:
+    """Every stage's training winds (evaluation seeds refused) built for its rollout length,
+    one at a time: bad winds and durations fail here, before the output folder exists."""
+    from learner.simulator import Scenario
+    from learner.train import StageConfig, check_training_winds
+    from plant_emulator.params import PlantParams
+
+    plant = PlantParams.from_knobs(noise=args.noise == "on")
+    for stage in stages:
+        winds, duration = StageConfig(stage, rehearse=args.rehearse, winds=args.wind,
+                                      duration_s=args.duration).training_winds()
+        check_training_winds(winds)
+        for wind in winds:
+            Scenario(wind, duration, plant)
 
 
 def _argv_of(args) -> str:

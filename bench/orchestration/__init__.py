@@ -5,6 +5,7 @@ spec.py           :class:`~bench.orchestration.spec.BenchSpec` (one run's inputs
 nodes.py          the plant and controller node factories, the fault injector and the tick
                   watcher (a plant tick hook heard on the bus).
 recorder_node.py  the recorder as a node (bench/recorder.py's McapRecorder).
+probe.py          the bus opened and closed once before any node starts (one line if it cannot).
 threads.py        every node as a thread of this process on one CPU (python-can's `virtual` bus).
 processes.py      every node as its own OS process (SocketCAN or a real adapter).
 protocol.py       the pipe protocol between the process supervisor and its node processes.

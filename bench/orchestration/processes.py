@@ -17,6 +17,7 @@ from bench.orchestration.nodes import Injector, make_tick_watcher
 from bench.orchestration.protocol import child_command, encode_conf, read_report, send_stop
 from bench.orchestration.spec import BenchSpec, Fault
 from dbc.bus import BusConfig
+from dbc.errors import SpecError
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -32,6 +33,7 @@ class ProcessSupervisor:
         self.conf = encode_conf(spec, bus, log, metadata)
         self.procs: list[tuple[str, object]] = []
         self._lock = threading.Lock()
+        self._injector = self._watcher = None
 
     def _spawn(self, role: str):
         env = dict(os.environ)
@@ -45,8 +47,24 @@ class ProcessSupervisor:
         self.procs.append((role, proc))
         line = proc.stdout.readline()  # blocks until READY (imports, JIT load, bus open)
         if line.strip() != "READY":
-            raise RuntimeError(f"{role} process failed to start (exit {proc.poll()})")
+            if line.startswith("ERROR "):  # bad input the node found (protocol.serve)
+                raise SpecError(line[len("ERROR "):].strip())
+            try:
+                code = proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                code = None
+            raise RuntimeError(f"{role} process failed to start (exit {code})")
         return proc
+
+    def _kill_all(self) -> None:
+        """Start failure: no node process is left running."""
+        for _, proc in self.procs:
+            if proc.poll() is None:
+                proc.kill()
+            try:
+                proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                pass
 
     def kill_controller(self) -> None:
         with self._lock:
@@ -60,11 +78,23 @@ class ProcessSupervisor:
             self._spawn("controller")
 
     def run(self, faults: list[Fault]) -> tuple[dict, list[dict], bool]:
+        """Start the nodes, wait for the plant's end (or Ctrl-C / SIGTERM), stop the others.
+        If any node fails to start, every process started so far is killed first."""
+        try:
+            return self._run(faults)
+        except BaseException:
+            self._kill_all()
+            for node in (self._injector, self._watcher):
+                if node is not None:
+                    node.stop()
+            raise
+
+    def _run(self, faults: list[Fault]) -> tuple[dict, list[dict], bool]:
         interrupted = False
         injector = watcher = None
         try:
             if self.tick_hook is not None:
-                watcher = make_tick_watcher(self.bus, self.tick_hook)
+                watcher = self._watcher = make_tick_watcher(self.bus, self.tick_hook)
                 watch_thread = threading.Thread(target=watcher.run, daemon=True)
                 watch_thread.start()
                 watcher.started.wait(10.0)
@@ -72,7 +102,7 @@ class ProcessSupervisor:
             if self.log:
                 self._spawn("recorder")
             if faults:
-                injector = Injector(self.bus, faults, self)
+                injector = self._injector = Injector(self.bus, faults, self)
                 inj_thread = threading.Thread(target=injector.run, daemon=True)
                 inj_thread.start()
                 injector.started.wait(10.0)

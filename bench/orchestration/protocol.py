@@ -5,7 +5,9 @@
 as its own OS process. No multiprocessing, so `python -m bench` is never re-executed: the parent
 writes one JSON line (spec, bus, log, metadata); the child answers ``READY`` once its bus is
 open, runs until its main() returns or stdin closes / says STOP, then writes one line
-``REPORT <json>``. SIGINT is ignored: the supervisor stops children through stdin.
+``REPORT <json>``. A child that cannot start on bad input (a SpecError: its bus does not open)
+answers ``ERROR <message>`` instead of ``READY`` and exits 1; the parent raises the SpecError.
+SIGINT is ignored: the supervisor stops children through stdin.
 
 The recorder has an entry module of its own so that its process loads no numba, plant or
 controller (this module and recorder_node.py only).
@@ -21,6 +23,7 @@ import threading
 from collections.abc import Callable
 
 from dbc.bus import BusConfig
+from dbc.errors import SpecError
 from dbc.node import Node
 
 CHILD_MODULES = {"plant": "bench.orchestration.child",
@@ -80,7 +83,13 @@ def serve(build: Callable[[dict, BusConfig], Node]) -> int:
     bus = BusConfig(b["interface"], b["channel"], b["source"], kwargs=b.get("kwargs", {}))
     out = sys.stdout
     sys.stdout = sys.stderr  # nothing but the protocol on the pipe
-    node = build(conf, bus)
+    try:
+        node = build(conf, bus)
+        node.start()
+    except SpecError as exc:  # bad input (a bus that does not open): the parent says it, once
+        out.write(f"ERROR {exc}\n")
+        out.flush()
+        return 1
 
     def watch_stdin():
         for line in sys.stdin:
@@ -88,16 +97,28 @@ def serve(build: Callable[[dict, BusConfig], Node]) -> int:
                 break
         node.stop()
 
-    node.start()
     node.started.set()
     threading.Thread(target=watch_stdin, daemon=True).start()
     out.write("READY\n")
     out.flush()
     try:
-        node.main()
-    finally:
-        node.stopping.set()
-        node.close()
-    out.write("REPORT " + json.dumps(node.report(), default=float) + "\n")
+        try:
+            node.main()
+        finally:
+            node.stopping.set()
+            node.close()
+        report = node.report()
+    except SpecError as exc:  # e.g. a plant whose figures are not finite: an error, not a result
+        report = failure_report(node.role, exc)
+    out.write("REPORT " + json.dumps(report, default=float) + "\n")
     out.flush()
     return 0
+
+
+def failure_report(role: str, exc: Exception) -> dict:
+    """The report of a node that failed: ``error``, and ``spec_error`` (its one line) when the
+    failure is a SpecError, which run_bench raises again."""
+    report = {"role": role, "error": repr(exc)}
+    if isinstance(exc, SpecError):
+        report["spec_error"] = str(exc)
+    return report

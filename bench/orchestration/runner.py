@@ -1,8 +1,9 @@
 """One bus run (:func:`run_bench`) and its ``bench run --json`` object (docs/cli.md).
 
-The supervisor starts the controller and the recorder, then the plant; the run ends when the wind
-ends (the plant reports DONE) or on Ctrl-C. Nodes are threads of this process on `virtual`
-(threads.py), separate OS processes on any other interface (processes.py).
+The bus is opened and closed once first (probe.py). The supervisor starts the controller and the
+recorder, then the plant; the run ends when the wind ends (the plant reports DONE) or on Ctrl-C
+(or SIGTERM, which bench/cli.py turns into the same KeyboardInterrupt). Nodes are threads of this
+process on `virtual` (threads.py), separate OS processes on any other interface (processes.py).
 """
 
 from __future__ import annotations
@@ -12,10 +13,12 @@ from collections import Counter
 from collections.abc import Callable
 
 from bench import __version__
+from bench.orchestration.probe import probe_bus
 from bench.orchestration.processes import ProcessSupervisor
 from bench.orchestration.spec import BenchSpec, Fault
 from bench.orchestration.threads import ThreadSupervisor
 from dbc.bus import BusConfig
+from dbc.errors import SpecError
 
 
 def run_bench(spec: BenchSpec, bus: BusConfig, faults: list[Fault] | None = None,
@@ -36,10 +39,15 @@ def run_bench(spec: BenchSpec, bus: BusConfig, faults: list[Fault] | None = None
                 "mode": spec.mode, "bus": bus.describe()}
     sup_cls = ThreadSupervisor if threads else ProcessSupervisor
     t0 = time.perf_counter()
+    probe_bus(bus)  # a bus that does not open: one line, before any node starts
     sup = sup_cls(spec, bus, log, metadata, tick_hook, scenario)
     plant_rep, others, interrupted = sup.run(list(faults or ()))
     wall_total = time.perf_counter() - t0
     if "metrics" not in plant_rep:
+        if "spec_error" in plant_rep:  # bad input found by the plant (protocol.failure_report)
+            raise SpecError(plant_rep["spec_error"])
+        if interrupted:  # stopped before the plant ran: nothing measured
+            raise KeyboardInterrupt
         raise RuntimeError(f"the plant node failed: {plant_rep.get('error', 'no report')}")
     bus_json = dict(bus.as_json(), nodes="threads" if threads else "processes",
                     **({"cpu": sup.cpu} if threads else {}))

@@ -9,6 +9,7 @@ from collections import Counter
 from collections.abc import Callable
 
 from bench.orchestration.nodes import Injector, make_controller_node, make_plant_node
+from bench.orchestration.protocol import failure_report
 from bench.orchestration.recorder_node import make_recorder_node
 from bench.orchestration.spec import SUPERVISOR_ACTIONS, BenchSpec, Fault
 from dbc.bus import BusConfig
@@ -69,7 +70,7 @@ class ThreadSupervisor:
             try:
                 self.reports[id(node)] = node.run()
             except Exception as exc:  # noqa: BLE001 - reported, the run goes on
-                self.reports[id(node)] = {"role": node.role, "error": repr(exc)}
+                self.reports[id(node)] = failure_report(node.role, exc)
                 node.started.set()
             finally:
                 done.set()
@@ -111,27 +112,31 @@ class ThreadSupervisor:
             if f.action in SUPERVISOR_ACTIONS:
                 self._actions.setdefault(f.tick, []).append(f)
         on_bus = [f for f in faults if f.action not in SUPERVISOR_ACTIONS]
-        self._start(make_controller_node(self.spec, self.bus, policy=self.policy))
-        if self.log:
-            self._start(make_recorder_node(self.bus, self.log, self.metadata))
-        if on_bus:
-            self._start(Injector(self.bus, on_bus, self))
-        plant = make_plant_node(self.spec, self.bus, self.scenario, self._on_tick)
         interrupted = False
-        plant_done = self._start(plant)
-        try:
+        plant = None
+        try:  # Ctrl-C or SIGTERM while the nodes start: the ones started stop as below
+            self._start(make_controller_node(self.spec, self.bus, policy=self.policy))
+            if self.log:
+                self._start(make_recorder_node(self.bus, self.log, self.metadata))
+            if on_bus:
+                self._start(Injector(self.bus, on_bus, self))
+            plant = make_plant_node(self.spec, self.bus, self.scenario, self._on_tick)
+            plant_done = self._start(plant)
             while not plant_done.wait(0.2):
                 pass
         except KeyboardInterrupt:
             interrupted = True
-            plant.stop()
-            plant_done.wait(10.0)
+            if plant is not None:
+                plant.stop()
+                for node, done in self.nodes:
+                    if node is plant:
+                        done.wait(10.0)
         time.sleep(0.02)  # let the last frames reach every listener
         for node, _ in self.nodes:
             node.stop()
         for _, done in self.nodes:
             done.wait(10.0)
-        plant_report = self.reports.get(id(plant), {})
+        plant_report = self.reports.get(id(plant), {}) if plant is not None else {}
         others = [self.reports[id(n)] for n, _ in self.nodes
                   if n is not plant and id(n) in self.reports]
         if self._done:
