@@ -60,7 +60,7 @@ Bounds of ``--hours``
     per simulated hour, and its generation's temporaries, which the allocator keeps), plus the
     noise draws (11.5 MB/h); measured here, one scenario raises the peak RSS by about 190 MB per
     simulated hour. (The plant node kept one latency per tick, 12 MB/h of ``rss_growth_mb``,
-    until the soak found it; latencies are now a fixed-size histogram.) :data:`MB_PER_SIM_HOUR` = 200 per scenario copy (one
+    until the soak found it; latencies are now a fixed-size histogram.) :data:`plant_emulator.params.RUN_MB_PER_SIM_HOUR` = 200 per scenario copy (one
     with threads, three with processes); :func:`validate` refuses a run that does not fit in
     80 % of MemAvailable (about 95 simulated hours on 24 GiB with threads). Wall time: about
     80 s per simulated hour on the virtual bus here (45x real time), plus about 6 s per fault
@@ -79,45 +79,27 @@ from bench.soak_faults import command_accounting, fault_plan, fault_recovery
 from bench.soak_resources import TickMonitor, baseline_s, largest, resource_growth
 from controller.specs import parse_controller
 from dbc.errors import SpecError
-from plant_emulator.params import PlantParams
+from plant_emulator.params import RUN_MB_PER_SIM_HOUR, PlantParams, check_memory
 from plant_emulator.wind import parse_wind
-
-MB_PER_SIM_HOUR = 200.0    # peak memory per simulated hour and scenario copy [MB] (docstring)
-
 
 # ---- inputs ------------------------------------------------------------------------------------
 
 def validate(hours: float, wind: str, controller: str, plant: str, threads: bool) -> None:
     """Check every input before anything long starts; SpecError (one line) if one is bad.
 
-    ``hours``: > 0, and the run's memory (``MB_PER_SIM_HOUR`` per simulated hour in each process
+    ``hours``: > 0, and the run's memory (``RUN_MB_PER_SIM_HOUR`` per simulated hour in each process
     that holds the scenario: one with thread nodes; plant, controller and this one with
     processes) must fit in 80 % of MemAvailable.
     """
 
     if not (math.isfinite(hours) and hours > 0):
         raise SpecError(f"--hours must be a positive number of simulated hours, got {hours}")
-    need_mb = hours * MB_PER_SIM_HOUR * (1 if threads else 3)
-    avail_mb = _mem_available_mb()
-    if avail_mb is not None and need_mb > 0.8 * avail_mb:
-        raise SpecError(f"--hours {hours:g} needs about {need_mb / 1024:.1f} GiB "
-                        f"({MB_PER_SIM_HOUR:.0f} MB per simulated hour and scenario copy: the 1 ms "
-                        f"wind and its temporaries, noise draws, latency record); this machine "
-                        f"has {avail_mb / 1024:.1f} GiB available")
+    check_memory(hours * RUN_MB_PER_SIM_HOUR * (1 if threads else 3), f"--hours {hours:g}",
+                 f"{RUN_MB_PER_SIM_HOUR:.0f} MB per simulated hour and scenario copy: the 1 ms "
+                 "wind and its temporaries, noise draws")
     parse_wind(wind)
     parse_controller(controller)
     PlantParams.from_knobs(plant)
-
-
-def _mem_available_mb() -> float | None:
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return None
 
 
 # ---- the soak ----------------------------------------------------------------------------------
