@@ -338,14 +338,16 @@ def test_diagnostics_of_one_chain_print_no_arviz_warnings(tmp_path):
 
 @pytest.fixture(scope="module")
 def cut_log(tmp_path_factory) -> Path:
-    """A 15 s lockstep log on the virtual bus, cut short (a recorder killed mid-run)."""
+    """A 60 s lockstep log on the virtual bus, cut short (a recorder killed mid-run). Chunks end
+    every second of wall time, so what survives the cut depends on the machine's speed: the
+    relearning below asks for one 10 s window of it only."""
     from bench.orchestration.runner import run_bench
     from bench.orchestration.spec import BenchSpec
     from dbc.bus import resolve_bus
 
     folder = tmp_path_factory.mktemp("cut")
     whole = folder / "whole.mcap"
-    run_bench(BenchSpec("dryden:seed=1000", "kw2", 15.0), resolve_bus("virtual"), log=str(whole))
+    run_bench(BenchSpec("dryden:seed=1000", "kw2", 60.0), resolve_bus("virtual"), log=str(whole))
     data = whole.read_bytes()
     cut = folder / "cut.mcap"
     cut.write_bytes(data[: len(data) * 3 // 4])
