@@ -155,7 +155,7 @@ def test_parameter_block_applied_whole_and_a_bad_block_leaves_theta(bus, theta_f
                                        Fault(150, "param_block", 1, (2, tuple(theta), None))])
     assert bad["param_version"] == 3  # bad CRC, then an old version: both rejected
     ctl = node(bad, "controller")
-    assert ctl["param_rejects"] == {"block_crc": 1, "block_version": 1}
+    assert ctl["param_rejects"] == {"bad_crc": 1, "stale": 1}  # dbc.paramblock's reasons
     assert node(bad, "plant")["controller_status"]["Health"] & 4  # PARAM_REJECTED reported
     assert_same_energies(bad, offline(spec))
 
@@ -186,7 +186,8 @@ def test_cli_json_has_the_simulate_keys_and_the_bus_keys(tmp_path):
                 "command_timeouts", "wall_s", "bus"):
         assert key in doc, key
     assert doc["bus"]["interface"] == "virtual" and doc["bus"]["nodes"] == "threads"
-    assert "threads" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    lines = out.stderr.strip().splitlines()  # the thread-nodes notice, the no-key notice
+    assert len(lines) == 2 and "threads" in lines[0] and "no parameter key" in lines[1], out.stderr
 
 
 @pytest.mark.parametrize("args,needle", [
