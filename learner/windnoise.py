@@ -1,0 +1,130 @@
+"""The logged windows' wind with extra anemometer noise: the perturbed inputs of SIMEX.
+
+learner.identify corrects its estimate for the anemometer noise left in the reconstructed wind
+(simulation-extrapolation, docs/learning.md "Identifying the twin"): it refits on the same windows
+with extra white noise of variance lam sd^2 added to the logged readings, and extrapolates the
+estimates to lam = -1, i.e. to no noise. For the extrapolation to be linear in lam, the noise that
+reaches the fit must grow as (1 + lam) sd^2: so the extra noise goes through the SAME zero-phase
+filter that reconstructed the windows' wind (learner.logwindows.denoise_wind; the gain computed
+once from the logged readings, never re-estimated from the noisier ones, which would narrow its
+band as the noise grows).
+
+:func:`wind_gain` and :func:`apply_gain` are the two halves of denoise_wind (gain from the
+readings' Welch spectrum; the gain applied by FFT to the even extension); their composition is
+denoise_wind to rounding (tests/test_identify.py), so at lam = 0 the perturbed wind is the
+windows' own.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dbc.errors import SpecError
+from learner.logwindows import DT_TICK_S, SMOOTHING, WELCH_SEGMENT, LoggedRun, Window
+from plant_emulator.params import PlantParams
+from plant_emulator.wind import FileWind
+
+
+def wind_gain(u_meas: np.ndarray, dt_s: float, noise_sd: float, quantum: float,
+              method: str = "spectral") -> tuple[np.ndarray, np.ndarray] | None:
+    """(frequencies [Hz], zero-phase gain) that learner.logwindows.denoise_wind applies to the
+    readings u_meas [m/s] every dt_s [s]; None where it applies none (``none``, no noise, or
+    fewer than 16 readings)."""
+    from scipy.signal import welch
+
+    if method not in SMOOTHING:
+        raise SpecError(f"smoothing must be one of {', '.join(SMOOTHING)}, got {method!r}")
+    u = np.asarray(u_meas, dtype=float)
+    if method == "none" or noise_sd <= 0.0 or u.size < 16:
+        return None
+    freq, psd = welch(u, fs=1.0 / dt_s, nperseg=min(u.size, WELCH_SEGMENT), detrend="constant")
+    n0 = 2.0 * (noise_sd**2 + quantum**2 / 12.0) * dt_s
+    gain = np.clip(1.0 - n0 / np.maximum(psd, 1e-300), 0.0, 1.0)
+    if method == "spectral":
+        gain = np.sqrt(gain)
+    gain[0] = 1.0
+    return freq, gain
+
+
+def apply_gain(u: np.ndarray, gain: tuple[np.ndarray, np.ndarray] | None, dt_s: float
+               ) -> np.ndarray:
+    """``u`` [m/s] filtered with ``gain`` (from :func:`wind_gain`) as denoise_wind filters,
+    mean kept, clipped at 0."""
+    u = np.asarray(u, dtype=float)
+    if gain is None:
+        return np.maximum(u, 0.0)
+    freq, g = gain
+    mean = float(u.mean())
+    ext = np.concatenate((u, u[::-1])) - mean
+    spectrum = np.fft.rfft(ext) * np.interp(np.fft.rfftfreq(ext.size, dt_s), freq, g)
+    return np.maximum(np.fft.irfft(spectrum, ext.size)[: u.size] + mean, 0.0)
+
+
+def _stretches(present: np.ndarray) -> list[tuple[int, int]]:
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], present.astype(np.int8), [0]))))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+
+
+class WindPerturber:
+    """The windows' 1 ms wind rebuilt from their runs' readings plus extra noise.
+
+    For each run, the contiguous stretches of logged U_w that hold a window are filtered with
+    their own gain (:func:`wind_gain` of the logged readings, ``smoothing`` as the windows were
+    cut); :meth:`winds` returns the windows' winds, concatenated as learner.identify.fit_data
+    concatenates them, with extra white noise of SD ``extra_sd`` [m/s] added to the readings.
+    """
+
+    def __init__(self, runs: list[LoggedRun], windows: list[Window], smoothing: str = "spectral",
+                 plant: PlantParams | None = None):
+        plant = plant or PlantParams()
+        self.dt = plant.dt_plant_s
+        self.quantum = plant.quant.u_w_m_s
+        self.runs = runs
+        self.windows = windows
+        self.noise_sd = [r.noise_sd_m_s for r in runs]
+        self.place: list[tuple[int, int, int]] = []   # (run, stretch start, window offset in it)
+        self.gains: dict[tuple[int, int], tuple[int, object]] = {}
+        stretches = {}
+        for w in windows:
+            run = runs[w.run]
+            if w.run not in stretches:
+                stretches[w.run] = _stretches(np.isfinite(run.u_w_m_s))
+            a = w.start_tick - run.first_tick
+            for s, e in stretches[w.run]:
+                if s <= a and a + w.n_ticks <= e:
+                    break
+            else:
+                raise SpecError(f"window at {w.start_s:g} s of run {w.run} has ticks without U_w")
+            key = (w.run, s)
+            if key not in self.gains:
+                self.gains[key] = (e, wind_gain(run.u_w_m_s[s:e], DT_TICK_S, self.noise_sd[w.run],
+                                                self.quantum, smoothing))
+            self.place.append((w.run, s, a - s))
+
+    @property
+    def noisy(self) -> bool:
+        """True when some run's anemometer has noise (otherwise there is nothing to correct)."""
+        return any(sd > 0 for sd in self.noise_sd)
+
+    def tick_winds(self, extra_sd: float = 0.0, rng: np.random.Generator | None = None
+                   ) -> list[np.ndarray]:
+        """Each window's wind at its ticks [m/s], extra noise SD extra_sd times the run's
+        anemometer SD added to the readings (one draw per run stretch from ``rng``)."""
+        filtered = {}
+        for key, (e, gain) in self.gains.items():
+            run_i, s = key
+            u = np.array(self.runs[run_i].u_w_m_s[s:e], dtype=float)
+            if extra_sd > 0:
+                u += extra_sd * self.noise_sd[run_i] * rng.standard_normal(u.size)
+            filtered[key] = apply_gain(u, gain, DT_TICK_S)
+        return [filtered[(r, s)][off:off + w.n_ticks]
+                for (r, s, off), w in zip(self.place, self.windows)]
+
+    def winds(self, extra_sd: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
+        """The windows' winds at the plant step, concatenated (as fit_data's FitData.wind)."""
+        parts = []
+        for u, w in zip(self.tick_winds(extra_sd, rng), self.windows):
+            t = np.arange(w.n_ticks) * DT_TICK_S
+            wind = FileWind(w.wind.spec, w.wind.path, t, u)
+            parts.append(wind.sample((w.n_ticks - 1) * DT_TICK_S, self.dt))
+        return np.ascontiguousarray(np.concatenate(parts))
