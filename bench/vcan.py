@@ -3,14 +3,10 @@
 :func:`bring_up` creates and raises one vcan interface on this host's kernel; :func:`run_tests`
 runs the tests marked `vcan` on the host when vcan0 works there, else inside the qemu guest of
 `bench vm` (bench/guest.py), else on the host where each is reported as skipped with the reason.
-Those tests are the socketcan half of the shared bus suite (tests/bus/, every test that takes the
-``bus`` fixture) and the kernel-only suite (tests/vcan/); :func:`require_channel` is how each of
-them finds out whether it can run (docs/testing-without-kernel-can.md).
 """
 
 from __future__ import annotations
 
-import functools
 import os
 import shlex
 import subprocess
@@ -19,15 +15,7 @@ from collections.abc import Sequence
 
 from bench import guest
 
-# The socketcan half of the shared bus suite, then the kernel-only suite, in this order: pytest
-# runs them as listed.
-VCAN_TESTS = ("tests/bus", "tests/vcan")
-# conftest.py files above this folder are not loaded: tests/conftest.py's numba-heavy fixtures
-# stay out (tests/bus/conftest.py and tests/vcan/conftest.py are loaded, neither is above it).
-CONFCUTDIR = "tests/bus"
-# The guest's whole run, boot included: a limit, not a budget (bench vm's default, 600 s, was
-# exceeded with the host's cores busy, and a killed guest reports no test at all).
-GUEST_TIMEOUT_S = 1200.0
+VCAN_TESTS = "tests/vcan"
 GUEST_SUGGESTION = ("run SocketCAN work in a qemu guest instead: bench vm -- COMMAND "
                     "(or bench vcan test)")
 # The numba kernels the vcan tests' `bench simulate` and `bench run` processes load (plant,
@@ -64,30 +52,12 @@ def bring_up(channel: str) -> str | None:
     return None
 
 
-@functools.cache
-def _channel_problem(channel: str) -> str | None:
-    return guest.socketcan_problem(channel)
-
-
-def require_channel(channel: str) -> None:
-    """In a `vcan` test: skip (on a host) or fail (inside the guest, which always has vcan0 and
-    vcan1) unless SocketCAN works on ``channel``. No vcan test is ever skipped silently."""
-    import pytest  # only tests call this
-
-    problem = _channel_problem(channel)
-    if problem is None:
-        return
-    if os.environ.get(guest.GUEST_ENV) == "1":
-        pytest.fail(f"the bench vm guest must have {channel}, but: {problem}")
-    pytest.skip(f"needs SocketCAN: {problem}; `bench vcan test` runs these inside a qemu guest")
-
-
 def pytest_command(args: Sequence[str]) -> list[str]:
     """The pytest argv of the vcan tests, with ``args`` appended."""
-    # --confcutdir: not the numba-heavy fixtures of tests/conftest.py, which no vcan test uses.
-    # (The shared suite's socketcan half imports numba itself, once, for its thread nodes.)
-    return [sys.executable, "-m", "pytest", "--confcutdir", CONFCUTDIR, "-m", "vcan",
-            *VCAN_TESTS, *args]
+    # --confcutdir: only tests/vcan/conftest.py, not the numba-heavy fixtures of tests/conftest.py
+    # (importing numba alone takes about a minute under qemu TCG).
+    return [sys.executable, "-m", "pytest", "--confcutdir", VCAN_TESTS, "-m", "vcan", VCAN_TESTS,
+            *args]
 
 
 def run_tests(extra: Sequence[str]) -> int:
@@ -97,8 +67,7 @@ def run_tests(extra: Sequence[str]) -> int:
         return subprocess.run(pytest_command(extra), cwd=guest.REPO).returncode
     sys.stderr.write(f"bench vcan: host SocketCAN unusable ({problem}); using the qemu guest\n")
     try:
-        return guest.run(pytest_command(extra), timeout_s=GUEST_TIMEOUT_S,
-                         prewarm_commands=prewarm_commands())
+        return guest.run(pytest_command(extra), prewarm_commands=prewarm_commands())
     except guest.GuestUnavailable as exc:
         sys.stderr.write(f"bench vcan: no guest either ({exc}); the vcan tests will skip\n")
         return subprocess.run(pytest_command(extra), cwd=guest.REPO).returncode

@@ -1,23 +1,38 @@
-"""The kernel-only suite: what needs real SocketCAN beyond a bus to run nodes on (kernel filters,
-the broadcast manager, candump, vcan1, separate node processes). Every test here is marked `vcan`.
+"""Tests marked `vcan` need real SocketCAN: they run where the kernel has it, never silently skip.
 
-They run where the kernel has SocketCAN, never silently skip (bench.vcan.require_channel): where
-AF_CAN works and vcan0 is up (a kernel with vcan, after `bench vcan up vcan0 vcan1` as root) on
-the host, elsewhere each is skipped with the reason; inside the `bench vm` guest, which always has
-vcan0 and vcan1, a missing interface is a failure. `bench vcan test` chooses between host and
-guest and runs the socketcan half of the shared bus suite (tests/bus/) with these.
+Where AF_CAN works and vcan0 is up (a kernel with vcan, after `bench vcan up vcan0 vcan1` as
+root) they run on the host. Elsewhere each is skipped with the reason. Inside the `bench vm`
+guest, which always has vcan0 and vcan1, a missing interface is a failure. `bench vcan test`
+chooses between host and guest.
 """
 
 from __future__ import annotations
 
+import functools
+import os
 from collections.abc import Callable, Iterator
 
 import can
 import pytest
 
-from bench.vcan import require_channel
+from bench import guest
 
 TIMINGS = pytest.StashKey[list[str]]()
+
+
+@functools.cache
+def _problem(channel: str) -> str | None:
+    return guest.socketcan_problem(channel)
+
+
+def require_channel(channel: str) -> None:
+    """Skip (on a host) or fail (in the guest) unless SocketCAN works on ``channel``."""
+    problem = _problem(channel)
+    if problem is None:
+        return
+    if os.environ.get(guest.GUEST_ENV) == "1":
+        pytest.fail(f"the bench vm guest must have {channel}, but: {problem}")
+    pytest.skip(f"needs SocketCAN: {problem}; `bench vcan test` runs these inside a qemu guest")
 
 
 @pytest.hookimpl(tryfirst=True)

@@ -17,11 +17,6 @@ kernels, so one module fixture runs everything and the tests only compare what i
   no DBC) that no node but the recorder should receive.
 
 The two runs overlap only where one imports while the other ticks: see the fixture for why.
-
-What the nodes do on a bus (lockstep = offline, rejected frames, the safe law after a killed
-controller, ...) is the shared bus suite's (tests/bus/), which runs on vcan0 too, with thread
-nodes; this module keeps what needs separate OS processes and the kernel's own view of them. The
-bus contract's numbers come from the project (dbc.database, plant_emulator), never retyped here.
 """
 
 from __future__ import annotations
@@ -47,20 +42,13 @@ from pathlib import Path
 import can
 import cantools
 import pytest
-from can.interfaces.socketcan.constants import CAN_EFF_FLAG
 
 from bench import guest
-from dbc.database import (
-    MODE_CONTROLLER,
-    MODE_DONE,
-    MODE_PROTECTION,
-    MODE_SAFE_LAW,
-    database,
-)
 
 pytestmark = pytest.mark.vcan
 
 REPO = guest.REPO
+DBC = REPO / "dbc" / "vawt.dbc"
 CANDUMP = shutil.which("candump")
 
 WIND, CONTROLLER, NOISE_SEED = "dryden:seed=3", "kw2", 5
@@ -71,6 +59,7 @@ TICKS = 200
 LOCKSTEP_TIMEOUT_S = 10.0
 KILL_TICK = 60
 KILL_LOCKSTEP_TIMEOUT_S = 1.0          # after the kill: 10 such waits, then the safe law
+SAFE_AFTER_TICKS = 10                  # bus.md: controller silent 100 ms -> safe law
 RUN_TIMEOUT_S = 480.0                  # every process of the fixture, from its start
 QUIET_S = 0.5
 ENERGY_KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "energy_error_J", "ke_end_J",
@@ -81,14 +70,16 @@ FOREIGN = ([(0x7E5, False, bytes([i] * 8)) for i in range(8)]
            + [(0x18FF_00E5, True, bytes([0xA0 + i] * 8)) for i in range(8)])
 
 CAN_FRAME = struct.Struct("=IB3x8s")  # struct can_frame
+CAN_EFF_FLAG = 0x8000_0000
 SO_RCVBUFFORCE = 33  # Linux; not in Python's socket module
-PLANT_STATUS = database().get_message_by_name("PlantStatus").frame_id
-CTRL_COMMAND = database().get_message_by_name("CtrlCommand").frame_id
-_TICK = database().get_message_by_name("PlantStatus").get_signal_by_name("Tick")
-TICK_BYTES = slice(_TICK.start // 8, (_TICK.start + _TICK.length) // 8)  # little-endian bytes
+PLANT_STATUS, CTRL_COMMAND = 0x130, 0x110
 RCVLISTS = ("rcvlist_all", "rcvlist_fil", "rcvlist_inv", "rcvlist_sff", "rcvlist_eff")
 RCVLIST_ROW = re.compile(r"^\s*(\S+)\s+([0-9a-fA-F]+)\s+([0-9a-fA-F]+)\s+(\S+)\s+(\S+)\s+(\d+)"
                          r"\s+(\S+)\s*$")
+
+I_MAX_A = 10.0  # plant-model.md (PlantParams.i_max_a; not imported: numpy costs a minute here)
+MODE_CONTROLLER, MODE_SAFE_LAW, MODE_PROTECTION, MODE_DONE = 1, 2, 3, 4
+F_CMD_TIMEOUT = 4
 
 
 # ---- helpers: the kernel's view ------------------------------------------------------------------
@@ -250,7 +241,7 @@ class KillMonitor(threading.Thread):
             self.frames.append(frame)
             if (frame[0] == PLANT_STATUS and self.killed_pid is None and self.kill_error is None
                     and self.run_pid is not None):
-                tick = int.from_bytes(frame[1][TICK_BYTES], "little")
+                tick = int.from_bytes(frame[1][3:7], "little")
                 self.plant_started.set()
                 if self.target is None:
                     self._find_controller(tick)  # once, at the first status: the scan is slow
@@ -447,7 +438,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collected]:
 
 @pytest.fixture(scope="module")
 def db() -> cantools.database.can.Database:
-    return database()
+    return cantools.database.load_file(str(DBC), strict=True)
 
 
 def _dumped(lines: list[str], path: Path) -> list[can.Message]:
@@ -647,11 +638,6 @@ def test_plant_and_controller_receive_only_their_frames_through_kernel_filters(
 
 def test_sigkilled_controller_process_leaves_the_plant_in_its_safe_law(
         runs: Collected, vcan1: str, db, timing_note: Callable[[str], None]) -> None:
-    # imported here: numpy and numba, which `pytest tests/vcan` alone need nowhere else
-    from plant_emulator.kernels import F_CMD_TIMEOUT
-    from plant_emulator.node import SAFE_AFTER_TICKS
-    from plant_emulator.params import PlantParams
-
     assert runs.kill is not None, "the vcan1 run did not take place"
     assert runs.kill_error is None, runs.kill_error
     assert runs.killed_pid is not None and "--node controller" in runs.killed_cmdline
@@ -688,4 +674,4 @@ def test_sigkilled_controller_process_leaves_the_plant_in_its_safe_law(
                for s in status[1:first]), "safe mode before the controller fell silent"
     assert run["safe_law_ticks"] == TICKS - run["first_safe_tick"]
     assert run["safe_law_entries"] == 1
-    assert run["max_current_A"] <= PlantParams().i_max_a + 1e-9
+    assert run["max_current_A"] <= I_MAX_A + 1e-9

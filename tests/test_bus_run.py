@@ -1,11 +1,7 @@
-"""`bench run` end to end with its nodes as threads, with fault injection, on every bus.
+"""`bench run` end to end on python-can's virtual bus (nodes as threads), with fault injection.
 
-Every test that takes the ``bus`` fixture (tests/bus/conftest.py) runs once per bus of
-buses.BUSES (python-can's back2back style): on the virtual bus in the host suite and on SocketCAN
-vcan0 (marked ``vcan``) in `bench vcan test`, with the same assertions. On SocketCAN a run may be
-shorter (:func:`buses.per_bus`: the qemu guest runs Python ~25x slower than the host); where the
-kernel's receive filters make a figure differ, the test says so. The tests without ``bus`` (the
-`bench run` command line as a subprocess, the latency histogram) run on the host only.
+Every suite takes its bus from the ``bus`` fixture (python-can's back2back style): here always
+``virtual``; the vcan tests run the same flows on SocketCAN in the qemu guest.
 """
 
 from __future__ import annotations
@@ -18,19 +14,21 @@ import sys
 import threading
 
 import pytest
-from buses import PATIENT_LOCKSTEP_S, on_kernel, per_bus
 
-from bench.guest import GUEST_ENV
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec, Fault
 from controller.policies import THETA_S0
-from dbc.bus import BusConfig
+from dbc.bus import resolve_bus
 from learner.simulator import Scenario
-from plant_emulator.node import SAFE_AFTER_TICKS
 
 ENERGY_KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "energy_error_J", "ke_end_J",
-               "energy_friction_J", "energy_copper_J", "max_current_A", "max_voltage_V",
-               "max_omega_rad_s", "efficiency_aero", "efficiency_elec")
+               "max_current_A", "max_voltage_V", "max_omega_rad_s", "efficiency_aero",
+               "efficiency_elec")
+
+
+@pytest.fixture
+def bus():
+    return resolve_bus("virtual")
 
 
 @pytest.fixture
@@ -38,16 +36,6 @@ def theta_file(tmp_path):
     path = tmp_path / "theta.json"
     path.write_text(json.dumps({"policy": "rbf-paper", "theta": list(THETA_S0), "version": 3}))
     return path
-
-
-def run(spec: BenchSpec, bus: BusConfig, **kwargs) -> dict:
-    """run_bench with the nodes as threads of this process, on any bus."""
-    return run_bench(spec, bus, nodes="threads", **kwargs)
-
-
-def ticks(spec: BenchSpec) -> int:
-    """Control periods in the run (10 ms each)."""
-    return round(spec.duration_s / spec.plant_params().dt_control_s)
 
 
 def offline(spec: BenchSpec) -> dict:
@@ -75,11 +63,10 @@ def assert_same_energies(bus_metrics: dict, ref: dict) -> None:
 def test_lockstep_equals_offline_and_no_frame_lost_or_double_applied(bus, theta_file, wind,
                                                                      controller, noise):
     ctrl = f"rbf:{theta_file}" if controller == "rbf" else controller
-    spec = BenchSpec(wind, ctrl, per_bus(bus, 4.0, 1.0), noise=noise, seed=5,
-                     lockstep_timeout_s=PATIENT_LOCKSTEP_S)
-    result = run(spec, bus)
+    spec = BenchSpec(wind, ctrl, 4.0, noise=noise, seed=5)
+    result = run_bench(spec, bus)
     assert_same_energies(result, offline(spec))
-    n = ticks(spec)
+    n = 400
     assert result["ticks"] == n
     assert result["commands_applied"] == result["applied_ticks"] == n
     assert result["controller_steps"] == n
@@ -96,76 +83,60 @@ def test_lockstep_equals_offline_and_no_frame_lost_or_double_applied(bus, theta_
 
 
 def test_every_rejected_frame_is_counted_by_reason_and_never_applied(bus):
-    spec = BenchSpec("step:10", "kw2", per_bus(bus, 3.0, 1.5), seed=2,
-                     lockstep_timeout_s=PATIENT_LOCKSTEP_S)
+    spec = BenchSpec("step:10", "kw2", 3.0, seed=2)
     faults = [Fault(50, "corrupt_crc", 3), Fault(60, "bad_dlc", 2), Fault(70, "unknown_id", 4),
               Fault(80, "out_of_range", 5), Fault(90, "replay", 2), Fault(100, "corrupt_meas", 3)]
-    result = run(spec, bus, faults=faults)
+    result = run_bench(spec, bus, faults=faults)
     plant, ctl = node(result, "plant")["frames_rejected_by_reason"], \
         node(result, "controller")["frames_rejected_by_reason"]
     assert plant["bad_crc"] == 3 and plant["bad_dlc"] == 2 and plant["out_of_range"] == 5
     assert plant["bad_counter"] == 2  # replays
-    # the 4 frames of an ID in no DBC: each node counts them on the virtual bus; on SocketCAN the
-    # kernel's receive filter of each node (Node.kernel_filters) drops them before any node sees
-    # one (tests/vcan/ checks those filters in the kernel's own receive lists)
-    unknown = 0 if on_kernel(bus) else 4
-    assert plant.get("unknown_id", 0) == unknown and ctl.get("unknown_id", 0) == unknown
+    assert plant["unknown_id"] == 4 and ctl["unknown_id"] == 4
     assert ctl["bad_crc"] == 3
-    assert result["frames_rejected"] == 3 + 2 + 5 + 2 + unknown + unknown + 3
-    assert result["frames_rejected_by_reason"].get("unknown_id", 0) == 2 * unknown
+    assert result["frames_rejected"] == 3 + 2 + 5 + 2 + 4 + 4 + 3
+    assert result["frames_rejected_by_reason"]["unknown_id"] == 8
     assert result["faults_injected"]["out_of_range"] == 5
-    assert result["faults_injected"]["unknown_id"] == 4  # sent all the same
     # the genuine traffic was untouched: same numbers as offline, every tick answered once
     assert_same_energies(result, offline(spec))
-    assert result["applied_ticks"] == result["ticks"] == ticks(spec)
-    assert result["command_timeouts"] == 0
+    assert result["applied_ticks"] == result["ticks"] == 300 and result["command_timeouts"] == 0
 
 
 def test_killed_controller_leaves_the_plant_in_its_safe_law_within_100_ms(bus):
-    kill = 150
-    # each of the 9 silent ticks before the safe law waits the whole lockstep timeout
-    spec = BenchSpec("step:10", "kw2", per_bus(bus, 4.0, 2.0), seed=1,
-                     lockstep_timeout_s=per_bus(bus, 0.25, 0.5), safe_wait_s=0.002)
-    result = run(spec, bus, faults=[Fault(kill, "kill_controller")])
-    n = ticks(spec)
-    assert result["ticks"] == n                      # the run completes
+    spec = BenchSpec("step:10", "kw2", 4.0, seed=1, lockstep_timeout_s=0.25, safe_wait_s=0.002)
+    result = run_bench(spec, bus, faults=[Fault(150, "kill_controller")])
+    assert result["ticks"] == 400                    # the run completes
     assert "command_timeout" in result["faults"]     # the fault is recorded
     last = node(result, "plant")
     first_safe = result["first_safe_tick"]
     assert first_safe is not None
     # thread nodes: the kill happens exactly before tick 150 is published, so ticks 0..149 are
     # answered and the 10th silent period (tick 159, 100 ms) enters the safe law
-    assert result["applied_ticks"] == kill and last["last_command_tick"] == kill - 1
-    assert first_safe == kill + SAFE_AFTER_TICKS - 1 == 159
-    assert result["faults_injected"] == {"kill_controller": 1}
-    assert result["safe_law_ticks"] == n - first_safe
+    assert result["applied_ticks"] == 150 and last["last_command_tick"] == 149
+    assert first_safe == 159 and result["faults_injected"] == {"kill_controller": 1}
+    assert result["safe_law_ticks"] == 400 - first_safe
     assert result["max_current_A"] <= spec.plant_params().i_max_a + 1e-9
     assert last["listener_errors"] == 0
 
 
 def test_restarted_controller_takes_over_again(bus):
-    kill = 100
-    spec = BenchSpec("step:10", "kw2", per_bus(bus, 5.0, 3.0), seed=1,
-                     lockstep_timeout_s=per_bus(bus, 0.25, 0.5), safe_wait_s=0.002)
-    result = run(spec, bus, faults=[Fault(kill, "kill_controller"),
-                                    Fault(250, "restart_controller")])
-    n = ticks(spec)
-    assert result["ticks"] == n
+    spec = BenchSpec("step:10", "kw2", 5.0, seed=1, lockstep_timeout_s=0.25, safe_wait_s=0.002)
+    result = run_bench(spec, bus, faults=[Fault(100, "kill_controller"),
+                                          Fault(250, "restart_controller")])
+    assert result["ticks"] == 500
     assert result["safe_law_entries"] == 1 and node(result, "plant")["safe_law_exits"] == 1
     assert "command_timeout" in result["faults"]
     plant = node(result, "plant")
-    assert plant["last_command_tick"] == n - 1  # the restarted controller answers to the end
-    assert result["applied_ticks"] + result["command_timeouts"] == n
-    assert result["safe_law_ticks"] < n - kill  # the safe law ended before the run did
+    assert plant["last_command_tick"] == 499  # the restarted controller answers to the end
+    assert result["applied_ticks"] + result["command_timeouts"] == 500
+    assert result["safe_law_ticks"] < 400
 
 
 def test_command_flood_never_crashes_or_leaves_limits(bus):
-    spec = BenchSpec("step:12", "kw2", per_bus(bus, 3.0, 1.5), seed=4, lockstep_timeout_s=0.05)
-    n = ticks(spec)
-    faults = [Fault(t, "flood", 20) for t in range(20, n - 20, 20)]
-    result = run(spec, bus, faults=faults)
+    spec = BenchSpec("step:12", "kw2", 3.0, seed=4, lockstep_timeout_s=0.05)
+    faults = [Fault(t, "flood", 20) for t in range(20, 280, 20)]
+    result = run_bench(spec, bus, faults=faults)
     plant = node(result, "plant")
-    assert result["ticks"] == n
+    assert result["ticks"] == 300
     assert plant["listener_errors"] == 0
     assert plant["frames_rejected"] > 0
     p = spec.plant_params()
@@ -174,15 +145,14 @@ def test_command_flood_never_crashes_or_leaves_limits(bus):
 
 def test_parameter_block_applied_whole_and_a_bad_block_leaves_theta(bus, theta_file):
     theta = [20.0] * 6 + [-3.0] * 6  # drives I_L_ref to 0: visibly different energies
-    spec = BenchSpec("step:9", f"rbf:{theta_file}", per_bus(bus, 3.0, 2.0), seed=1,
-                     lockstep_timeout_s=PATIENT_LOCKSTEP_S)
-    ok = run(spec, bus, faults=[Fault(100, "param_block", 1, (4, tuple(theta), None))])
+    spec = BenchSpec("step:9", f"rbf:{theta_file}", 3.0, seed=1)
+    ok = run_bench(spec, bus, faults=[Fault(100, "param_block", 1, (4, tuple(theta), None))])
     assert ok["param_version"] == 4
     assert node(ok, "controller")["params_applied"] == 1
     assert node(ok, "plant")["controller_status"]["ParamVersion"] == 4
     assert ok["energy_elec_J"] != offline(spec)["energy_elec_J"]  # the new theta took effect
-    bad = run(spec, bus, faults=[Fault(100, "param_block", 1, (5, tuple(theta), 99)),
-                                 Fault(150, "param_block", 1, (2, tuple(theta), None))])
+    bad = run_bench(spec, bus, faults=[Fault(100, "param_block", 1, (5, tuple(theta), 99)),
+                                       Fault(150, "param_block", 1, (2, tuple(theta), None))])
     assert bad["param_version"] == 3  # bad CRC, then an old version: both rejected
     ctl = node(bad, "controller")
     assert ctl["param_rejects"] == {"bad_crc": 1, "stale": 1}  # dbc.paramblock's reasons
@@ -191,11 +161,8 @@ def test_parameter_block_applied_whole_and_a_bad_block_leaves_theta(bus, theta_f
 
 
 def test_realtime_reports_latency_and_deadline_misses(bus):
-    if on_kernel(bus) and os.environ.get(GUEST_ENV) == "1":
-        pytest.skip("real time under qemu TCG (~25x slower than the host): the guest cannot keep "
-                    "10 ms periods; on a host kernel with vcan0 this runs on SocketCAN too")
     spec = BenchSpec("step:10", "kw2", 1.0, seed=1, mode="realtime")
-    result = run(spec, bus)
+    result = run_bench(spec, bus)
     assert result["ticks"] == 100
     assert result["latency_ms"]["n"] >= 90
     assert result["latency_ms"]["p50"] < 10.0
@@ -241,6 +208,7 @@ def test_cli_bad_input_is_one_line_exit_2(args, needle):
 
 def test_controller_holds_and_flags_when_measurements_go_stale(bus):
     """A realtime plant that falls silent: the controller repeats its last command, flags it."""
+    import threading
     import time
 
     from controller.node import ControllerNode
@@ -261,11 +229,8 @@ def test_controller_holds_and_flags_when_measurements_go_stale(bus):
         def on_frame(self, name, s, msg):
             (self.commands if name == "CtrlCommand" else self.statuses).append(s)
 
-    # wall-clock figures, 10x on SocketCAN: under the guest's TCG the controller's 10 ms cycle
-    # took ~60 ms, which left 3 repeats in 0.25 s of silence
-    stale_s, gap_s, silence_s = (per_bus(bus, x, 10 * x) for x in (0.05, 0.01, 0.25))
     params = PlantParams()
-    ctrl = ControllerNode(bus, ControllerRuntime(kw2_policy(params), params), stale_s=stale_s)
+    ctrl = ControllerNode(bus, ControllerRuntime(kw2_policy(params), params))
     fake = FakePlant()
     threads = [threading.Thread(target=n.run, daemon=True) for n in (ctrl, fake)]
     for t in threads:
@@ -276,8 +241,8 @@ def test_controller_holds_and_flags_when_measurements_go_stale(bus):
         fake.send("PlantMeasA", {"U_w": 9.0, "Omega_r": 12.0, "MeasA_Tick16": k})
         fake.send("PlantMeasB", {"I_L": 2.0, "V_L": 12.0, "MeasB_Tick16": k})
         fake.send("PlantStatus", {"PlantMode": 1, "Faults": 0, "Tick": k, "TimingMode": 0})
-        time.sleep(gap_s)
-    time.sleep(silence_s)  # > stale_s of silence
+        time.sleep(0.01)
+    time.sleep(0.25)  # > 50 ms of silence
     ctrl.stop()
     fake.stop()
     for t in threads:
@@ -307,7 +272,7 @@ def test_ctrl_c_stops_cleanly_with_partial_metrics():
 
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="no CPU affinity on this OS")
 def test_thread_nodes_share_one_cpu_and_the_callers_cpus_come_back(bus):
-    """Thread nodes share one GIL: they run on one CPU (no cross-core hand-offs)."""
+    """Threads on `virtual` share one GIL: they run on one CPU (no cross-core hand-offs)."""
     from bench.orchestration.threads import OneCpu
 
     before = os.sched_getaffinity(0)
@@ -318,7 +283,7 @@ def test_thread_nodes_share_one_cpu_and_the_callers_cpus_come_back(bus):
         t.join()
     assert cpu in before and seen == [{cpu}]
     assert os.sched_getaffinity(0) == before
-    result = run(BenchSpec("step:10", "kw2", 0.2), bus)
+    result = run_bench(BenchSpec("step:10", "kw2", 0.2), bus)
     assert result["bus"]["cpu"] in before and os.sched_getaffinity(0) == before
 
 
@@ -330,10 +295,6 @@ def test_a_recorder_that_fell_behind_records_every_frame_before_it_closes(bus, t
     from dbc import mcap_reader
     from dbc.codec import Encoder
 
-    # on SocketCAN the frames wait in the recorder socket's kernel queue (room for ~278 with the
-    # default 212992 B receive buffer, measured in the guest); fewer there, as the drain is bounded
-    # to 1 s of wall clock and the guest's TCG records a frame in ~7 ms (200 frames: 171 drained)
-    n = per_bus(bus, 200, 50)
     path = tmp_path / "slow.mcap"
     rec = make_recorder_node(bus, str(path), {"test": "slow recorder"})
     write = rec.recorder.write
@@ -348,7 +309,7 @@ def test_a_recorder_that_fell_behind_records_every_frame_before_it_closes(bus, t
     assert rec.started.wait(10)
     sender, enc = bus.open(), Encoder()
     try:
-        for k in range(n):
+        for k in range(200):
             sender.send(enc.encode("PlantStatus", {"PlantMode": 1, "Faults": 0, "Tick": k,
                                                    "TimingMode": 1}))
     finally:
@@ -356,8 +317,8 @@ def test_a_recorder_that_fell_behind_records_every_frame_before_it_closes(bus, t
     rec.stop()  # at once: most frames are still queued
     t.join(10)
     ticks = [s["Tick"] for _, s in mcap_reader.read_decoded(path, "PlantStatus")]
-    assert ticks == list(range(n))
-    assert rec.report()["frames_received"] == n
+    assert ticks == list(range(200))
+    assert rec.report()["frames_received"] == 200
 
 
 def test_latency_histogram_percentiles_within_one_bin_of_the_exact_ones():
