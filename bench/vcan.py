@@ -15,6 +15,10 @@ from collections.abc import Sequence
 
 from bench import guest
 
+# the whole vcan suite in the qemu guest, boot included: about 4-6 min on an idle host, up to
+# 14 min measured on a loaded one; the limit only stops a hung guest
+GUEST_TIMEOUT_S = 1200.0
+
 VCAN_TESTS = "tests/vcan"
 GUEST_SUGGESTION = ("run SocketCAN work in a qemu guest instead: bench vm -- COMMAND "
                     "(or bench vcan test)")
@@ -67,7 +71,8 @@ def run_tests(extra: Sequence[str]) -> int:
         return subprocess.run(pytest_command(extra), cwd=guest.REPO).returncode
     sys.stderr.write(f"bench vcan: host SocketCAN unusable ({problem}); using the qemu guest\n")
     try:
-        return guest.run(pytest_command(extra), prewarm_commands=prewarm_commands())
+        return guest.run(pytest_command(extra), timeout_s=GUEST_TIMEOUT_S,
+                         prewarm_commands=prewarm_commands())
     except guest.GuestUnavailable as exc:
         sys.stderr.write(f"bench vcan: no guest either ({exc}); the vcan tests will skip\n")
         return subprocess.run(pytest_command(extra), cwd=guest.REPO).returncode

@@ -60,7 +60,8 @@ LOCKSTEP_TIMEOUT_S = 10.0
 KILL_TICK = 60
 KILL_LOCKSTEP_TIMEOUT_S = 1.0          # after the kill: 10 such waits, then the safe law
 SAFE_AFTER_TICKS = 10                  # bus.md: controller silent 100 ms -> safe law
-RUN_TIMEOUT_S = 480.0                  # every process of the fixture, from its start
+RUN_TIMEOUT_S = 900.0                  # every process of the fixture, from its start (under load
+                                       # in the guest, imports alone took 150-300 s per process)
 QUIET_S = 0.5
 ENERGY_KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "energy_error_J", "ke_end_J",
                "energy_friction_J", "energy_copper_J", "max_current_A", "max_voltage_V",
