@@ -9,17 +9,19 @@ import json
 import logging
 import signal
 import threading
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import can
 import cantools
 
 from bench.recorder import MIB, McapRecorder, RecorderListener, RecorderStats
-from dbc.bus import refuse_interface
+from dbc.bus import grow_receive_buffer, refuse_interface
 from dbc.errors import SpecError
 
 logger = logging.getLogger(__name__)
+RECEIVE_BUFFER_BYTES = 8 * MIB  # ~10^4 queued frames on SocketCAN: a slow recorder is late, not lossy
 
 
 def _load_db(db: cantools.database.Database | str | Path) -> cantools.database.Database:
@@ -47,6 +49,7 @@ def record_bus(
     refuse_interface(dict(bus_kwargs).get("interface"))
     db = _load_db(db)
     bus = can.Bus(**dict(bus_kwargs))
+    grow_receive_buffer(bus, RECEIVE_BUFFER_BYTES)
     try:
         recorder = McapRecorder(path, db, metadata, **recorder_kwargs)
         listener = RecorderListener(recorder)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -72,6 +73,27 @@ class BusConfig:
         except (can.CanError, OSError, ImportError, ValueError) as exc:
             raise SpecError(f"cannot open CAN bus {self.describe()}: {exc} (for SocketCAN: "
                             "`bench vcan up`; or pass --interface virtual)") from None
+
+
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux: SO_RCVBUF past rmem_max (root)
+
+
+def grow_receive_buffer(bus: can.BusABC, nbytes: int) -> int | None:
+    """Ask the kernel for an ``nbytes`` receive queue on a SocketCAN bus's socket, so a reader
+    that falls behind for a while (a recorder on a loaded machine) is late rather than lossy.
+
+    SO_RCVBUFFORCE when the process may (CAP_NET_ADMIN), else SO_RCVBUF, which the kernel caps
+    at net.core.rmem_max. Returns the queue size granted in bytes (the kernel doubles the request
+    for its bookkeeping), or None on a bus without a socket (virtual: an unbounded queue).
+    """
+    sock = getattr(bus, "socket", None)
+    if not isinstance(sock, socket.socket):
+        return None
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, nbytes)
+    except OSError:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, nbytes)
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
 
 def vcan0_present() -> bool:

@@ -9,6 +9,8 @@ Class attributes
     ``consumes``  DBC message names this node decodes; valid frames of these reach
                   :meth:`on_frame`; other known frames are ignored, unknown or invalid ones are
                   counted by reason in ``self.decoder.rejects``. ``None`` = every DBC message.
+    ``receive_buffer_bytes``  a larger SocketCAN receive queue for a node that may fall behind
+                  (the recorder); None keeps the kernel's default.
 
 Hooks (override what you need)
     ``on_raw(msg)``                  every frame as received, before validation (the recorder).
@@ -41,13 +43,14 @@ from collections import Counter
 
 import can
 
-from dbc.bus import BusConfig
+from dbc.bus import BusConfig, grow_receive_buffer
 from dbc.codec import Decoder, Encoder
 
 
 class Node(can.Listener):
     role = "node"
     consumes: frozenset[str] | None = frozenset()
+    receive_buffer_bytes: int | None = None  # None: the kernel's default receive queue
 
     def __init__(self, bus: BusConfig):
         self.bus_config = bus
@@ -63,6 +66,7 @@ class Node(can.Listener):
         self._bus: can.BusABC | None = None
         self._notifier: can.Notifier | None = None
         self._send_lock = threading.Lock()
+        self.receive_buffer_granted: int | None = None
 
     # ---- life cycle ---------------------------------------------------------------------------
     def kernel_filters(self) -> list[dict] | None:
@@ -79,6 +83,8 @@ class Node(can.Listener):
     def start(self) -> None:
         filters = self.kernel_filters()
         self._bus = self.bus_config.open(**({"can_filters": filters} if filters else {}))
+        if self.receive_buffer_bytes is not None:
+            self.receive_buffer_granted = grow_receive_buffer(self._bus, self.receive_buffer_bytes)
         self._notifier = can.Notifier(self._bus, [self], timeout=0.05)
 
     def stop(self) -> None:

@@ -171,8 +171,8 @@ def test_realtime_reports_latency_and_deadline_misses(bus):
 
 
 def _bench(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "bench", "run", *args], capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run([sys.executable, "-m", "bench", "run", *args], check=False,
+                          capture_output=True, text=True, timeout=300)
 
 
 def test_cli_json_has_the_simulate_keys_and_the_bus_keys(tmp_path):
@@ -288,7 +288,8 @@ def test_thread_nodes_share_one_cpu_and_the_callers_cpus_come_back(bus):
 
 
 def test_a_recorder_that_fell_behind_records_every_frame_before_it_closes(bus, tmp_path):
-    """Frames still queued when the run ends are drained into the MCAP (bounded to 1 s)."""
+    """Frames still queued when the run ends are drained into the MCAP (every frame stamped before
+    close(), within the recorder's drain limit), and the report says how far behind it fell."""
     import time
 
     from bench.orchestration.recorder_node import make_recorder_node
@@ -318,7 +319,10 @@ def test_a_recorder_that_fell_behind_records_every_frame_before_it_closes(bus, t
     t.join(10)
     ticks = [s["Tick"] for _, s in mcap_reader.read_decoded(path, "PlantStatus")]
     assert ticks == list(range(200))
-    assert rec.report()["frames_received"] == 200
+    report = rec.report()
+    assert report["frames_received"] == 200
+    assert 0 < report["frames_drained"] <= 200 and report["max_lag_s"] > 0.1
+    assert report["receive_buffer_bytes"] is None  # the virtual bus has an unbounded queue
 
 
 def test_latency_histogram_percentiles_within_one_bin_of_the_exact_ones():

@@ -389,11 +389,10 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collected]:
         while "main" not in jobs or not all(job.poll() for job in jobs.values()):
             # The vcan0 run starts once the vcan1 run has spawned its plant (its controller is
             # ready then): the vcan0 run's minutes of imports overlap the vcan1 run's plant
-            # start-up and seconds of ticks, and its own ticks come when nothing else runs. (A
-            # recorder that shares the guest's 2 vCPUs with a third busy process falls behind
-            # the bus; the supervisor stops it 50 ms after the plant's report, and whatever is
-            # still queued on its socket is lost: 78 frames in one of five runs that started
-            # both at once.)
+            # start-up and seconds of ticks, and its own ticks come when less else runs. (A
+            # recorder that shares the guest's 2 vCPUs with busy processes falls behind the bus:
+            # up to 1.2 s in CI, which overflowed the kernel's default ~200-frame socket queue
+            # and lost 157 frames; its 8 MiB queue and its drain at close now keep them all.)
             if "main" not in jobs and time.monotonic() >= next_scan:
                 next_scan = time.monotonic() + 1.0
                 if (monitor is None or monitor.plant_started.is_set() or jobs["kill"].poll()
@@ -605,6 +604,12 @@ def test_every_node_has_its_own_socket_and_the_recorder_hears_everything(
     hears_all = [s for s, e in sockets.items() if all(accepts(e, i, x) for i, x in universe)]
     assert hears_all, "no node socket receives every frame: the recorder would miss some"
     recorder = next(n for n in runs.main["nodes"] if n["role"] == "recorder")
+    timing_note(f"recorder on vcan0: receive queue {recorder['receive_buffer_bytes']} B, fell "
+                f"up to {recorder['max_lag_s']:.2f} s behind, {recorder['frames_drained']} frames "
+                "drained after the run")
+    # as root (the guest) SO_RCVBUFFORCE grants the 8 MiB asked for (reported doubled); others
+    # get SO_RCVBUF up to net.core.rmem_max
+    assert recorder["receive_buffer_bytes"] >= (8 * 1024 * 1024 if os.geteuid() == 0 else 1)
     heard = _dumped(runs.candump, runs.out_dir / "all.log")
     assert recorder["frames_received"] == len(heard), (
         f"the recorder node received {recorder['frames_received']} of {len(heard)} frames: "
