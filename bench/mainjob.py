@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from bench.orchestration.nodes import run_scenario
 from bench.orchestration.probe import probe_bus
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
@@ -122,7 +123,7 @@ def main_job(out: Path, wind: str, duration_s: float, seed: int) -> MainReport:
     is created. An interrupted bus run (Ctrl-C, SIGTERM) ends the job: KeyboardInterrupt, with
     that run's log finished."""
     bus = resolve_bus()
-    scenario = BenchSpec(wind, "kw2", duration_s, seed=seed).scenario()
+    scenario = run_scenario(BenchSpec(wind, "kw2", duration_s, seed=seed))
     probe_bus(bus)
     out.mkdir(parents=True, exist_ok=True)
     if bus.notice:

@@ -73,6 +73,7 @@ from __future__ import annotations
 import math
 import time
 
+from bench.orchestration.nodes import run_scenario
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from bench.soak_faults import command_accounting, fault_plan, fault_recovery
@@ -117,7 +118,7 @@ def soak(hours: float, bus, wind: str = "dryden:seed=1", controller: str = "rlmc
     spec = BenchSpec(wind, controller, hours * 3600.0, plant, noise, seed, "lockstep",
                      lockstep_timeout_s=lockstep_timeout_s, key_file=key_file)
     dt = spec.plant_params().dt_control_s
-    scenario = spec.scenario()
+    scenario = run_scenario(spec)
     n_ticks = scenario.n_ticks
     plan = fault_plan(faults, n_ticks, dt)
     offline = scenario.run(controller).metrics

@@ -8,13 +8,12 @@ import math
 import struct
 from collections import Counter
 
-from bench.orchestration.spec import Fault
+from bench.orchestration.spec import SOAK_PROFILES, Fault
 from controller.policies import THETA_S0
 from dbc.errors import SpecError
 from dbc.paramblock import block_crc32
 from plant_emulator.node import SAFE_AFTER_TICKS
 
-PROFILES = ("none", "standard")
 CYCLE_S = 300.0            # standard profile: one fault cycle per 5 simulated minutes
 RESTART_AFTER_S = 1.0      # standard profile: simulated seconds from a kill to its restart
 FLOOD_AFTERMATH_TICKS = 5  # a timeout this soon after a flood is counted in lost_after_floods
@@ -40,8 +39,8 @@ _REJECTED_AS = {
 def fault_plan(profile: str, n_ticks: int, dt_s: float) -> list:
     """The :class:`~bench.orchestration.spec.Fault` list of a profile for a run of ``n_ticks``."""
 
-    if profile not in PROFILES:
-        raise SpecError(f"unknown fault profile '{profile}' ({', '.join(PROFILES)})")
+    if profile not in SOAK_PROFILES:
+        raise SpecError(f"unknown fault profile '{profile}' ({', '.join(SOAK_PROFILES)})")
     if profile == "none":
         return []
     cycle = n_ticks // max(1, n_ticks // int(round(CYCLE_S / dt_s)))  # whole cycles, >= 5 min

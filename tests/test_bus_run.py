@@ -262,10 +262,14 @@ def test_ctrl_c_stops_cleanly_with_partial_metrics():
                              "--controller", "kw2", "--duration", "100", "--mode", "realtime",
                              "--json", "--interface", "virtual"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(8.0)  # imports, warm-up, then a few seconds of realtime
+    # the controller's no-key notice comes once its node is built, just before the plant starts:
+    # waiting for it (not a fixed sleep) keeps the test right on a loaded machine
+    first = [proc.stderr.readline() for _ in range(2)]
+    assert first[1].startswith("controller: no parameter key"), first
+    time.sleep(3.0)  # a few seconds of realtime ticks
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    assert proc.returncode == 130, "".join(first) + err
     doc = json.loads(out)
     assert doc["interrupted"] is True and 0 < doc["ticks"] < 10000
 
@@ -341,3 +345,19 @@ def test_latency_histogram_percentiles_within_one_bin_of_the_exact_ones():
         exact = np.percentile(x, q, method="inverted_cdf") * 1e3
         assert 0.0 <= s[f"p{q}"] - exact <= 0.01, q  # upper bin edge: at most 10 us above
     assert h.percentile_s(100) == x.max()
+
+
+def test_the_process_supervisor_and_the_cli_load_no_plant_or_controller_code():
+    """`bench run` with node processes (and `bench --help`) import no numba, scipy, filterpy,
+    plant or controller modules: under qemu TCG each of those costs the guest tens of seconds
+    (bench/orchestration/__init__.py)."""
+    code = ("import sys; import bench.cli, bench.commands.run, bench.orchestration.result, "
+            "bench.orchestration.processes, bench.orchestration.recorder_node; "
+            "bench.cli.build_parser(); "
+            "heavy = ('numba', 'scipy', 'filterpy', 'learner', 'plant_emulator.plant', "
+            "'plant_emulator.wind', 'controller'); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in heavy "
+            "or m in heavy))")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True, timeout=120).stdout
+    assert out.strip() == "[]", out

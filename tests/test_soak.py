@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from bench.orchestration.nodes import make_tick_watcher
+from bench.orchestration.injector import make_tick_watcher
 from bench.orchestration.spec import FAULT_ACTIONS
 from bench.soak import soak
 from bench.soak_faults import command_accounting, fault_plan

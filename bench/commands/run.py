@@ -7,7 +7,10 @@ controller and the recorder, then the plant; the run ends when the wind ends (th
 DONE) or on Ctrl-C, and prints the metrics of `bench simulate` plus the bus figures.
 
 Library use: bench.orchestration.runner.run_bench (with a BenchSpec and optional Fault list from
-bench.orchestration.spec, and a bus) is what the command and the tests call.
+bench.orchestration.spec, and a bus) is what the tests, `bench main` and `bench soak` call. This
+command picks the supervisor itself (bench.orchestration.result.supervise), so that with node
+processes it loads no plant or controller code: those processes check the wind and controller
+specs (one line, exit 2, as with threads), and start their imports at once.
 """
 
 from __future__ import annotations
@@ -50,9 +53,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bench.orchestration.probe import probe_bus
-    from bench.orchestration.runner import run_bench
+    from bench.orchestration.result import supervise
     from bench.orchestration.spec import BenchSpec
-    from controller.specs import parse_controller
     from dbc.auth import controller_key_file
     from dbc.bus import resolve_bus
 
@@ -60,9 +62,18 @@ def run(args: argparse.Namespace) -> int:
     key_file = controller_key_file(args.key_file)  # a bad key file: one line, exit 2
     spec = BenchSpec(args.wind, args.controller, args.duration, args.plant, args.noise, args.seed,
                      args.mode, lockstep_timeout_s=args.lockstep_timeout, key_file=key_file)
-    parse_controller(args.controller)  # bad specs: one line, exit 2, before any node starts
-    scenario = spec.scenario()
     threads = bus.node_threads(args.nodes)
+    if threads:  # bad specs: one line, exit 2, before any node starts
+        from bench.orchestration.nodes import run_scenario
+        from bench.orchestration.threads import ThreadSupervisor
+        from controller.specs import parse_controller
+
+        parse_controller(args.controller)
+        supervisor, scenario = ThreadSupervisor, run_scenario(spec)
+    else:  # this process loads no plant or controller code: the node processes check the specs
+        from bench.orchestration.processes import ProcessSupervisor
+
+        supervisor, scenario = ProcessSupervisor, None
     log = [Output("--log", args.log, suffixes=(".mcap",))]
     inputs = spec_files(args.wind, args.controller) + [key_file]
     with writing(log, inputs):  # checked before any node starts
@@ -72,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         elif threads:
             sys.stderr.write(f"bench run: nodes run as threads of this process on "
                              f"{bus.describe()}\n")
-        result = run_bench(spec, bus, log=args.log, nodes=args.nodes, scenario=scenario)
+        result = supervise(supervisor, spec, bus, log=args.log, scenario=scenario)
     if not args.json:
         result = {k: v for k, v in result.items() if k != "nodes"}
     print_metrics(result, args.json)

@@ -17,7 +17,7 @@ from bench.commands.push import add_key_file_arg
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    from bench.soak_faults import PROFILES
+    from bench.orchestration.spec import SOAK_PROFILES
 
     parser = subparsers.add_parser("soak", help="long lockstep bus run: leaks, lost commands",
                                    description=__doc__)
@@ -28,7 +28,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--controller", default="rlmcmc", metavar="SPEC",
                         help="kw2 | mppt1 | mppt2 | oracle | rlmcmc | rbf:PATH.json "
                              "(default rlmcmc)")
-    parser.add_argument("--faults", choices=PROFILES, default="none",
+    parser.add_argument("--faults", choices=SOAK_PROFILES, default="none",
                         help="fault profile: none (default) or standard (every 5 simulated min: "
                              "bad frames, a flood, a bad theta block, a controller kill + restart)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")

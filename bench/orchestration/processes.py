@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from bench.orchestration.nodes import Injector, make_tick_watcher
+from bench.orchestration.injector import Injector, make_tick_watcher
 from bench.orchestration.protocol import child_command, encode_conf, read_report, send_stop
 from bench.orchestration.spec import BenchSpec, Fault
 from dbc.bus import BusConfig
@@ -25,6 +25,8 @@ REPO = Path(__file__).resolve().parents[2]
 class ProcessSupervisor:
     """Plant, controller and recorder as separate OS processes (SocketCAN or a real adapter)."""
 
+    threads = False  # nodes as threads of this process (the --json 'nodes' figure)
+
     def __init__(self, spec: BenchSpec, bus: BusConfig, log: str | None, metadata: dict,
                  tick_hook: Callable[[int], None] | None = None, scenario=None):
         """``scenario`` is not used: each node process builds its own from ``spec``."""
@@ -35,16 +37,24 @@ class ProcessSupervisor:
         self._lock = threading.Lock()
         self._injector = self._watcher = None
 
-    def _spawn(self, role: str):
+    def _launch(self, role: str) -> subprocess.Popen:
+        """Start the node process of ``role``: it imports its modules (the slow part: seconds on a
+        host, a minute or more under qemu TCG), then waits for its configuration line."""
         env = dict(os.environ)
         paths = [str(REPO)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])
         env["PYTHONPATH"] = os.pathsep.join(paths)
         proc = subprocess.Popen(child_command(role),
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env,
                                 start_new_session=True)
+        self.procs.append((role, proc))
+        return proc
+
+    def _spawn(self, role: str, proc: subprocess.Popen | None = None) -> subprocess.Popen:
+        """Configure the node process of ``role`` (``proc``, launched earlier, or a new one) and
+        wait until it is READY: its bus is open, and a plant starts its run at once."""
+        proc = proc or self._launch(role)
         proc.stdin.write(self.conf + "\n")
         proc.stdin.flush()
-        self.procs.append((role, proc))
         line = proc.stdout.readline()  # blocks until READY (imports, JIT load, bus open)
         if line.strip() != "READY":
             if line.startswith("ERROR "):  # bad input the node found (protocol.serve)
@@ -98,15 +108,19 @@ class ProcessSupervisor:
                 watch_thread = threading.Thread(target=watcher.run, daemon=True)
                 watch_thread.start()
                 watcher.started.wait(10.0)
-            self._spawn("controller")
+            # every node process imports at once (on 2 CPUs the imports overlap), then each is
+            # configured in turn: controller and recorder READY before the plant's first tick
+            roles = ["controller"] + (["recorder"] if self.log else []) + ["plant"]
+            launched = {role: self._launch(role) for role in roles}
+            self._spawn("controller", launched["controller"])
             if self.log:
-                self._spawn("recorder")
+                self._spawn("recorder", launched["recorder"])
             if faults:
                 injector = self._injector = Injector(self.bus, faults, self)
                 inj_thread = threading.Thread(target=injector.run, daemon=True)
                 inj_thread.start()
                 injector.started.wait(10.0)
-            plant = self._spawn("plant")
+            plant = self._spawn("plant", launched["plant"])
             plant_report = None
             try:
                 plant_report = read_report(plant)  # returns when the plant ends

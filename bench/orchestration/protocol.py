@@ -3,10 +3,12 @@
 ``python -m bench.orchestration.child --node plant|controller`` and
 ``python -m bench.orchestration.recorder_child --node recorder`` (:data:`CHILD_MODULES`): one node
 as its own OS process. No multiprocessing, so `python -m bench` is never re-executed: the parent
-writes one JSON line (spec, bus, log, metadata); the child answers ``READY`` once its bus is
-open, runs until its main() returns or stdin closes / says STOP, then writes one line
-``REPORT <json>``. A child that cannot start on bad input (a SpecError: its bus does not open)
-answers ``ERROR <message>`` instead of ``READY`` and exits 1; the parent raises the SpecError.
+writes one JSON line (spec, bus, log, metadata), possibly long after it started the child (the
+children import their modules at once, then are configured one by one); the child answers
+``READY`` once its bus is open, runs until its main() returns or stdin closes / says STOP, then
+writes one line ``REPORT <json>``; stopped before its configuration, it exits quietly. A child
+that cannot start on bad input (a SpecError: its bus does not open) answers ``ERROR <message>``
+instead of ``READY`` and exits 1; the parent raises the SpecError.
 SIGINT is ignored: the supervisor stops children through stdin.
 
 The recorder has an entry module of its own so that its process loads no numba, plant or
@@ -78,7 +80,10 @@ def node_role(argv: list[str], roles: tuple[str, ...], module: str) -> str:
 def serve(build: Callable[[dict, BusConfig], Node]) -> int:
     """The child's side of the protocol: ``build(conf, bus)`` makes the node; returns 0."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    conf = json.loads(sys.stdin.readline())
+    first = sys.stdin.readline()
+    if first.strip() in ("", "STOP"):  # stopped (or the parent gone) before it was configured
+        return 0
+    conf = json.loads(first)
     b = conf["bus"]
     bus = BusConfig(b["interface"], b["channel"], b["source"], kwargs=b.get("kwargs", {}))
     out = sys.stdout

@@ -1,24 +1,21 @@
-"""One bus run (:func:`run_bench`) and its ``bench run --json`` object (docs/cli.md).
+"""One bus run (:func:`run_bench`), its nodes as threads or processes (docs/cli.md).
 
 The bus is opened and closed once first (probe.py). The supervisor starts the controller and the
 recorder, then the plant; the run ends when the wind ends (the plant reports DONE) or on Ctrl-C
 (or SIGTERM, which bench/cli.py turns into the same KeyboardInterrupt). Nodes are threads of this
 process on `virtual` (threads.py), separate OS processes on any other interface (processes.py).
+The run itself and its --json object: result.py.
 """
 
 from __future__ import annotations
 
-import time
-from collections import Counter
 from collections.abc import Callable
 
-from bench import __version__
-from bench.orchestration.probe import probe_bus
 from bench.orchestration.processes import ProcessSupervisor
+from bench.orchestration.result import supervise
 from bench.orchestration.spec import BenchSpec, Fault
 from bench.orchestration.threads import ThreadSupervisor
 from dbc.bus import BusConfig
-from dbc.errors import SpecError
 
 
 def run_bench(spec: BenchSpec, bus: BusConfig, faults: list[Fault] | None = None,
@@ -26,77 +23,12 @@ def run_bench(spec: BenchSpec, bus: BusConfig, faults: list[Fault] | None = None
               tick_hook: Callable[[int], None] | None = None, scenario=None) -> dict:
     """One bus run; returns the --json object (metrics of `bench simulate` + bus figures).
 
-    ``scenario``: ``spec.scenario()`` when the caller has built it already (thread nodes use it
-    instead of sampling the wind again).
+    ``nodes``: auto | threads | processes (dbc.bus.BusConfig.node_threads). ``scenario``:
+    nodes.run_scenario(spec) when the caller has built it already (thread nodes use it instead
+    of sampling the wind again).
 
     ``tick_hook(k)`` is called at the start of every plant tick k (10 ms simulated): inside the
     plant node with threads, from a PlantStatus listener in this process with processes.
     """
-    threads = bus.node_threads(nodes)
-    metadata = {"wind": spec.wind, "seed": spec.seed, "controller": spec.controller,
-                "project_version": __version__,
-                "duration_s": spec.duration_s, "plant": spec.plant, "noise": spec.noise,
-                "mode": spec.mode, "bus": bus.describe()}
-    sup_cls = ThreadSupervisor if threads else ProcessSupervisor
-    t0 = time.perf_counter()
-    probe_bus(bus)  # a bus that does not open: one line, before any node starts
-    sup = sup_cls(spec, bus, log, metadata, tick_hook, scenario)
-    plant_rep, others, interrupted = sup.run(list(faults or ()))
-    wall_total = time.perf_counter() - t0
-    if "metrics" not in plant_rep:
-        if "spec_error" in plant_rep:  # bad input found by the plant (protocol.failure_report)
-            raise SpecError(plant_rep["spec_error"])
-        if interrupted:  # stopped before the plant ran: nothing measured
-            raise KeyboardInterrupt
-        raise RuntimeError(f"the plant node failed: {plant_rep.get('error', 'no report')}")
-    bus_json = dict(bus.as_json(), nodes="threads" if threads else "processes",
-                    **({"cpu": sup.cpu} if threads else {}))
-    return bench_result(spec, plant_rep, others, wall_total, bus_json, interrupted)
-
-
-def bench_result(spec: BenchSpec, plant_rep: dict, others: list[dict], wall_total: float,
-                 bus_json: dict, interrupted: bool) -> dict:
-    """The --json object from the plant's report and the other nodes' (and supervisor's)."""
-    counted = [plant_rep] + [r for r in others if r.get("role") not in ("injector", "recorder")]
-    by_reason: Counter[str] = Counter()
-    for r in counted:
-        by_reason.update(r.get("frames_rejected_by_reason", {}))
-    ctrl = [r for r in others if r.get("role") == "controller"]
-    injected: Counter[str] = Counter()
-    for r in others:
-        injected.update(r.get("injected", {}))
-    out = dict(plant_rep["metrics"])
-    out.update({
-        "wind": spec.wind, "seed": spec.seed, "noise": spec.noise,
-        "controller": (ctrl[0].get("policy") if ctrl else spec.controller),
-        "mode": spec.mode,
-        "frames_sent": sum(r.get("frames_sent", 0) for r in counted),
-        "frames_received": sum(r.get("frames_received", 0) for r in counted),
-        "frames_recorded": sum(r.get("frames_received", 0) for r in others
-                               if r.get("role") == "recorder"),
-        "frames_rejected": sum(by_reason.values()),
-        "frames_rejected_by_reason": {k: v for k, v in sorted(by_reason.items())},
-        "command_timeouts": plant_rep["command_timeouts"],
-        "deadline_misses": plant_rep["deadline_misses"],
-        "latency_ms": plant_rep["latency_ms"],
-        "wake_late_ms": plant_rep["wake_late_ms"],
-        "overruns": plant_rep["overruns"],
-        "ticks": plant_rep["ticks"],
-        "commands_applied": plant_rep["commands_applied"],
-        "applied_ticks": plant_rep["applied_ticks"],
-        "controller_steps": sum(r.get("steps", 0) for r in ctrl),
-        "safe_law_ticks": plant_rep["safe_law_ticks"],
-        "safe_law_entries": plant_rep["safe_law_entries"],
-        "first_safe_tick": plant_rep["first_safe_tick"],
-        "param_version": ctrl[-1].get("param_version") if ctrl else None,
-        "faults_injected": dict(injected),
-        "log": next((r.get("files") for r in others if r.get("role") == "recorder"), None),
-        "wall_s": plant_rep["run_wall_s"],
-        "wall_total_s": wall_total,
-        "speedup": (plant_rep["ticks"] * spec.plant_params().dt_control_s / plant_rep["run_wall_s"]
-                    if plant_rep["run_wall_s"] else None),
-        "bus": bus_json,
-        "interrupted": interrupted,
-        "nodes": [plant_rep | {"metrics": None}] + others,
-    })
-    return out
+    supervisor = ThreadSupervisor if bus.node_threads(nodes) else ProcessSupervisor
+    return supervise(supervisor, spec, bus, faults, log, tick_hook, scenario)

@@ -1,13 +1,17 @@
-"""One bus run's inputs (:class:`BenchSpec`) and its fault plan (:class:`Fault`)."""
+"""One bus run's inputs (:class:`BenchSpec`) and its fault plan (:class:`Fault`).
+
+Light on purpose (no wind, plant or controller code): the process supervisor imports it, and
+under qemu TCG every module a process imports costs seconds. The run's scenario (the sampled
+wind) is built where a node needs it: bench/orchestration/nodes.py :func:`run_scenario`."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from learner.simulator import Scenario
 from plant_emulator.params import PlantParams
 
 SUPERVISOR_ACTIONS = ("kill_controller", "restart_controller")
+SOAK_PROFILES = ("none", "standard")  # `bench soak --faults`: bench/soak_faults.py's fault plans
 FAULT_ACTIONS = ("kill_controller", "restart_controller", "corrupt_crc", "bad_dlc", "unknown_id",
                  "out_of_range", "replay", "flood", "corrupt_meas", "param_block")
 
@@ -29,9 +33,6 @@ class BenchSpec:
 
     def plant_params(self) -> PlantParams:
         return PlantParams.from_knobs(self.plant, noise=self.noise == "on")
-
-    def scenario(self) -> Scenario:
-        return Scenario(self.wind, self.duration_s, self.plant_params(), seed=self.seed)
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,8 @@ import time
 from collections import Counter
 from collections.abc import Callable
 
-from bench.orchestration.nodes import Injector, make_controller_node, make_plant_node
+from bench.orchestration.injector import Injector
+from bench.orchestration.nodes import make_controller_node, make_plant_node, run_scenario
 from bench.orchestration.protocol import failure_report
 from bench.orchestration.recorder_node import make_recorder_node
 from bench.orchestration.spec import SUPERVISOR_ACTIONS, BenchSpec, Fault
@@ -48,11 +49,13 @@ class ThreadSupervisor:
     With node processes the injector does both, as asynchronously as a real SIGKILL.
     """
 
+    threads = True  # nodes as threads of this process (the --json 'nodes' figure)
+
     def __init__(self, spec: BenchSpec, bus: BusConfig, log: str | None, metadata: dict,
                  tick_hook: Callable[[int], None] | None = None, scenario=None):
         self.spec, self.bus = spec, bus
         self.tick_hook = tick_hook
-        self.scenario = scenario or spec.scenario()
+        self.scenario = scenario or run_scenario(spec)
         self.policy = self.scenario.bind(spec.controller)
         self.log, self.metadata = log, metadata
         # every node started, with an event set once its report is stored: waited on instead of
