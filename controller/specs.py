@@ -1,5 +1,5 @@
-"""Controller specs of the command line (docs/cli.md): kw2 | mppt1 | mppt2 | oracle | rlmcmc |
-rbf:PATH.json. The oracle needs the whole wind in advance, so a spec resolves to a
+"""Controller specs of the command line (docs/cli.md): kw2 | kw2:twin=TWIN.json | mppt1 | mppt2 |
+oracle | rlmcmc | rbf:PATH.json. The oracle needs the whole wind in advance, so a spec resolves to a
 :class:`ControllerSpec` whose ``bind`` builds the policy for one run."""
 
 from __future__ import annotations
@@ -12,8 +12,12 @@ import numpy as np
 from controller.oracle import oracle_policy
 from controller.policies import Policy, kw2_policy, mppt_policy, rbf_policy
 from controller.thetas import load_theta, shipped_theta_path
+from controller.twin import kw2_twin_policy, twin_file_plant
 from dbc.errors import SpecError
 from plant_emulator.params import PlantParams
+
+KW2_TWIN = "kw2:twin="
+KNOWN = "kw2, kw2:twin=TWIN.json, mppt1, mppt2, oracle, rlmcmc, rbf:PATH.json"
 
 
 @dataclass(frozen=True)
@@ -26,12 +30,19 @@ class ControllerSpec:
     def name(self) -> str:
         return self.spec.split(":")[0]
 
+    @property
+    def twin_path(self) -> Path | None:
+        """The TWIN file of ``kw2:twin=FILE.json``, None for any other spec."""
+        return Path(self.spec[len(KW2_TWIN):]) if self.spec.startswith(KW2_TWIN) else None
+
     def bind(self, plant: PlantParams, wind: np.ndarray | None = None) -> Policy:
         """Policy for one run; ``wind`` (U_w [m/s] at every PLANT step, the whole run) is needed
         only by the oracle."""
         name = self.name
         if name == "kw2":
-            return kw2_policy(plant)
+            twin = self.twin_path
+            return kw2_policy(plant) if twin is None else kw2_twin_policy(twin_file_plant(twin),
+                                                                          plant)
         if name == "mppt1":
             return mppt_policy(0.02, "mppt1", plant)
         if name == "mppt2":
@@ -57,4 +68,7 @@ def parse_controller(spec: str) -> ControllerSpec:
     if spec.startswith("rbf:") and len(spec) > 4:
         load_theta(spec[4:])
         return ControllerSpec(spec)
-    raise SpecError(f"unknown controller '{spec}' (kw2, mppt1, mppt2, oracle, rlmcmc, rbf:PATH.json)")
+    if spec.startswith(KW2_TWIN) and len(spec) > len(KW2_TWIN):
+        twin_file_plant(spec[len(KW2_TWIN):])
+        return ControllerSpec(spec)
+    raise SpecError(f"unknown controller '{spec}' ({KNOWN})")

@@ -57,6 +57,15 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
+from controller.twin import (
+    TWIN_FORMAT,
+    TWIN_KNOBS,
+    TWIN_VERSION,
+    finite_number,
+    twin_document,
+    twin_knobs,
+    twin_plant,
+)
 from dbc.errors import SpecError
 from learner.logsignals import window_signals
 from learner.logwindows import DT_TICK_S, LoggedRun, Window, cut_windows
@@ -64,13 +73,11 @@ from learner.windnoise import WindPerturber
 from plant_emulator.params import KNOB_RANGES, PlantParams
 from plant_emulator.rotor import D_B, D_CPAMP, D_J, D_OMEGA0, D_SIZE, D_TSR, rotor_segments
 
-KNOBS = ("inertia", "friction", "cp_amp", "tsr_scale")   # the fitted knobs, in this order
+KNOBS = TWIN_KNOBS       # the fitted knobs, in this order
 ACCURACY_KNOBS = ("inertia", "cp_amp", "tsr_scale")      # the ones relearning needs most
 SEGMENT_S = 5.0        # multiple-shooting segment [s of simulated time]
 WINDOW_S = 60.0        # windows cut by identify() when given runs only
 INTERVAL_SE = 3.0      # Twin.interval: value +- this many standard errors
-TWIN_FORMAT = "vawt-twin"
-TWIN_VERSION = 1
 MIN_SEGMENT_TICKS = 50
 U_MIN = 2.0            # [m/s] ticks with less wind are not fitted (fit_ticks)
 X_MAX = 1.8            # ticks beyond this scaled tip-speed ratio are not fitted
@@ -118,7 +125,7 @@ class Twin:
     # -- use ----------------------------------------------------------------------------------
     def plant_params(self, base: PlantParams | None = None) -> PlantParams:
         """``base`` (default the nominal plant) with the twin's four knobs."""
-        return dataclasses.replace(base or PlantParams(), **{k: self.knobs[k] for k in KNOBS})
+        return twin_plant(self.knobs, base)
 
     def plant_text(self) -> str:
         """The twin as ``--plant`` knobs, K=V,... (each value's exact shortest repr)."""
@@ -158,45 +165,22 @@ class Twin:
 
     @classmethod
     def from_json(cls, text: str | bytes, source: str = "twin") -> Twin:
-        """Parse a TWIN file's text; SpecError (one line naming ``source``) if it is not one."""
+        """Parse a TWIN file's text; SpecError (one line naming ``source``) if it is not one.
+        The format and the knobs are controller.twin's (the one reader, which kw2:twin uses)."""
 
         def bad(problem: str) -> SpecError:
             return SpecError(f"twin file {source}: {problem}")
 
-        try:
-            doc = json.loads(text)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise bad(f"not JSON ({str(exc).splitlines()[0]})") from None
-        if not isinstance(doc, dict) or doc.get("format") != TWIN_FORMAT:
-            raise bad(f"not a twin file (expected a JSON object with \"format\": "
-                      f"\"{TWIN_FORMAT}\")")
-        if doc.get("version") != TWIN_VERSION:
-            raise bad(f"version {doc.get('version')!r} is not supported (expected {TWIN_VERSION})")
-        entries = doc.get("knobs")
-        if not isinstance(entries, dict):
-            raise bad("\"knobs\" must be an object of knob -> {value, se}")
-        knobs, se = {}, {}
-        for k in KNOBS:
-            entry = entries.get(k)
-            if not isinstance(entry, dict):
-                raise bad(f"knob '{k}' is missing (knobs: {', '.join(KNOBS)})")
-            value, err = _number(entry.get("value")), _number(entry.get("se"))
-            if value is None or err is None or err < 0:
-                raise bad(f"knob '{k}' needs a finite value and a finite se >= 0")
-            lo, hi = KNOB_RANGES[k]
-            if not lo <= value <= hi:
-                raise bad(f"knob '{k}' = {value:g} is outside its valid range {lo:g} .. {hi:.4g}")
-            knobs[k], se[k] = value, err
-        unknown = set(entries) - set(KNOBS)
-        if unknown:
-            raise bad(f"unknown knob(s) {', '.join(sorted(unknown))} (knobs: {', '.join(KNOBS)})")
-        rms = _number(doc.get("residual_rms_rad_s"))
+        doc = twin_document(text, source)
+        knobs, se = twin_knobs(doc, source)
+        rms = finite_number(doc.get("residual_rms_rad_s"))
         windows = doc.get("windows_used")
         if rms is None or rms < 0 or not isinstance(windows, int) or windows < 0:
             raise bad("needs residual_rms_rad_s (a number >= 0) and windows_used (an integer)")
         truth = doc.get("truth")
         if truth is not None and not (isinstance(truth, dict)
-                                      and all(_number(truth.get(k)) is not None for k in KNOBS)):
+                                      and all(finite_number(truth.get(k)) is not None
+                                              for k in KNOBS)):
             raise bad("\"truth\" must be null or an object with a number per knob")
         prov, fit = doc.get("provenance", {}), doc.get("fit", {})
         if not isinstance(prov, dict) or not isinstance(fit, dict):
@@ -224,12 +208,6 @@ class Twin:
         except OSError as exc:
             raise SpecError(f"twin file {path}: cannot read it ({exc.strerror})") from None
         return cls.from_json(data, str(path))
-
-
-def _number(x: object) -> float | None:
-    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-        return None
-    return float(x)
 
 
 def _jsonable(x: object):
@@ -363,12 +341,9 @@ def fit_data(runs: list[LoggedRun], windows: list[Window], segment_s: float = SE
                    np.maximum(omega[seg_tick_a], 0.0), valid, tick_segment, window_ticks, spc, dt)
 
 
-def knob_plant(values: np.ndarray | dict, base: PlantParams | None = None) -> PlantParams:
-    """``base`` (nominal by default) with the knobs KNOBS set to ``values`` (in KNOBS order, or a
-    knob -> value mapping)."""
-    if not isinstance(values, dict):
-        values = dict(zip(KNOBS, (float(v) for v in values)))
-    return dataclasses.replace(base or PlantParams(), **values)
+def knob_plant(values: np.ndarray, base: PlantParams | None = None) -> PlantParams:
+    """``base`` (nominal by default) with the knobs KNOBS set to ``values`` (in KNOBS order)."""
+    return twin_plant(dict(zip(KNOBS, (float(v) for v in values))), base)
 
 
 def simulate(data: FitData, plant: PlantParams, jacobian: bool = False

@@ -51,6 +51,7 @@ from dbc.errors import SpecError
 from dbc.mcap_format import MAGIC, rotated_files, topic_for
 from dbc.mcap_reader import FileStatus, iter_messages, read_metadata
 from dbc.ticks import at_or_after, at_or_before
+from learner.mcap_columns import read_columns
 from plant_emulator.kernels import F_OVERSPEED, F_OVERVOLTAGE
 from plant_emulator.params import PlantParams
 from plant_emulator.wind import FileWind
@@ -197,8 +198,10 @@ def _first_per_tick(ticks: np.ndarray, first: int, n: int) -> tuple[np.ndarray, 
 
 def read_run(files: list[Path]) -> LoggedRun:
     """Read one run's files (see :func:`group_logs`) into per-tick arrays; SpecError if the log
-    has no decoded PlantMeasA or PlantStatus frames. Frames are streamed into typed arrays (about
-    100 bytes per tick, so hour-long logs fit); the first frame of a repeated tick wins."""
+    has no decoded PlantMeasA or PlantStatus frames. A complete file is read in bulk through its
+    indexes (learner.mcap_columns: ~30x faster than message by message), a file cut short
+    message by message (dbc.mcap_reader); the values go into typed arrays (about 100 bytes per
+    tick, so hour-long logs fit); the first frame of a repeated tick wins."""
 
     fields = {"PlantMeasA": ("MeasA_Tick16", "U_w", "Omega_r"), "PlantMeasB": ("MeasB_Tick16", "I_L"),
               "PlantStatus": ("Tick", "PlantMode", "Faults"),
@@ -206,16 +209,26 @@ def read_run(files: list[Path]) -> LoggedRun:
     names = {topic_for(m): m for m in fields}
     cols = {m: [array("q")] + [array("d") for _ in keys] for m, keys in fields.items()}
     modes = PLANT_MODES
-    statuses: list[FileStatus] = []
+
+    def add(name: str, t_ns: list[int], docs: list[dict]) -> None:
+        col = cols[name]
+        col[0].extend(t_ns)
+        for c, key in zip(col[1:], fields[name]):
+            c.extend([modes[v] if isinstance(v, str) else v for v in (d[key] for d in docs)])
+
+    complete = []
     try:
-        for t_ns, topic, data in iter_messages(files, list(names), statuses=statuses):
-            name = names[topic]
-            signals = json.loads(data)
-            col = cols[name]
-            col[0].append(t_ns)
-            for c, key in zip(col[1:], fields[name]):
-                v = signals[key]
-                c.append(modes[v] if isinstance(v, str) else v)
+        for path in files:
+            columns = read_columns(path, list(names))
+            if columns is not None:  # a complete file, read through its indexes in bulk
+                complete.append(True)
+                for topic, (t_ns, docs) in columns.items():
+                    add(names[topic], t_ns.tolist(), docs)
+                continue
+            statuses: list[FileStatus] = []
+            for t_ns, topic, data in iter_messages([path], list(names), statuses=statuses):
+                add(names[topic], [t_ns], [json.loads(data)])
+            complete.append(statuses[0].complete)
     except OSError as exc:
         raise SpecError(f"log {files[0]}: cannot read it ({exc.strerror})") from None
     arrays = {}
@@ -246,7 +259,7 @@ def read_run(files: list[Path]) -> LoggedRun:
     ctrl = arrays["CtrlStatus"]
     return LoggedRun(
         files=list(files), metadata=read_metadata(files[0]).get("bench", {}),
-        complete=all(st.complete for st in statuses), first_tick=first, u_w_m_s=u,
+        complete=all(complete), first_tick=first, u_w_m_s=u,
         omega_rad_s=omega, i_l_a=i_l, mode=mode, faults=faults,
         param_versions=sorted({int(v) for v in ctrl[1]}),
         policy_ids=sorted({int(v) for v in ctrl[2]}), duplicate_ticks=int(dup))
@@ -310,7 +323,7 @@ def cut_windows(run: LoggedRun, run_index: int, window_s: float,
                 smoothing: str = "spectral") -> RunWindows:
     """Cut a run into windows of window_s [s] of simulated time (decisions in the module doc)."""
 
-    n_win = int(round(window_s / DT_TICK_S))
+    n_win = round(window_s / DT_TICK_S)
     quantum = PlantParams().quant.u_w_m_s
     wind = np.full(run.n_ticks, np.nan)
     for a, b in _stretches(np.isfinite(run.u_w_m_s)):

@@ -15,9 +15,20 @@ Decisions:
 - Reward: ``energy`` by default (the shipped thetas' reward, docs/learning.md), counting the
   rotor's kinetic-energy change, E_elec + KE_end - KE_start: windows start spinning, and a policy
   that merely slowed the rotor would otherwise be paid for the energy it drains. ``paper`` too.
-- Plant model: the learner's own (nominal, or ``plant`` knobs), never the knobs in a bench log's
-  metadata: a field learner does not know its turbine's true parameters. Differing knobs are
-  reported as a warning.
+- Plant model: the twin (``twin``, docs/learning.md "Relearning on the twin"). ``identify`` (the
+  default): learner.identify fits the twin's knobs to every window the logs were cut into (all of
+  them, also those ``max_windows`` leaves out of the training) and the chains, the selection and
+  the guard roll out its PlantParams; ``nominal``: the learner's own model (nominal, or ``plant``
+  knobs), today's behaviour; a TWIN file: the twin saved by an earlier relearning (read and
+  checked before any work). Never the knobs in a bench log's metadata: a field learner does not
+  know its turbine's true parameters (the twin's ``truth`` carries them for the report only).
+  ``plant`` is the learner's model only with ``twin="nominal"``; with a twin it is bad input.
+- The twin used is written beside OUT as OUT's name + ``.twin.json`` (a TWIN file, with its
+  provenance; a reused TWIN file is copied there with its source named), and OUT's ``twin``
+  names that file, the mode, the source and the knobs.
+- The fair rival: every report scores, beside the input and the relearned theta, the nominal kw2
+  and kw2 on the twin (controller.twin: K from the twin's C_p curve) on the same windows, plant
+  and guard seeds (``rivals``), whatever they show.
 - Evaluation winds: a bench log recorded on a random wind with a seed below 1000 is refused
   (those seeds are reserved for judging controllers) unless ``allow_evaluation_winds``.
 - Guard: the candidate and the input theta are scored on the same windows with fixed noise seeds
@@ -42,15 +53,19 @@ import io
 import json
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from controller.policies import Policy, kw2_policy
 from controller.thetas import load_theta, shipped_theta_path
+from controller.twin import kw2_twin_policy
 from dbc.errors import SpecError
 from learner.diagnostics import chain_diagnostics, trace_plot
+from learner.identify import Twin, identify
 from learner.logwindows import (
     DT_TICK_S,
     LoggedRun,
@@ -74,12 +89,13 @@ from plant_emulator.params import PlantParams
 
 if TYPE_CHECKING:
     from learner.mh import Chain
-    from learner.reward import RolloutTarget
 
 GUARD_SEEDS = (201, 202, 203)
 RELEARN_TAG = 10          # chain c of a run with seed s uses default_rng([s, RELEARN_TAG, c])
 MIN_WINDOW_S = 10.0
 MAX_VERSION = 0xFFFF      # ParamVersion / BlockVersion are 16-bit on the bus
+TWIN_MODES = ("identify", "nominal")   # or the path of a TWIN file
+TWIN_SUFFIX = ".twin.json"             # the twin beside OUT: OUT's stem + this
 
 
 @dataclass
@@ -99,6 +115,7 @@ class RelearnConfig:
     adaptive: bool = False
     noise: bool = True
     plant: str = ""
+    twin: str = "identify"             # identify | nominal | the path of a TWIN file
     smoothing: str = "spectral"
     max_windows: int | None = None
     report: str | None = None
@@ -112,6 +129,12 @@ class RelearnConfig:
         out = Path(self.out)
         return Path(self.report) if self.report else out.with_name(out.stem + ".report")
 
+    @property
+    def twin_out(self) -> Path | None:
+        """Where the twin used is written (OUT's stem + TWIN_SUFFIX); None for ``nominal``."""
+        out = Path(self.out)
+        return None if self.twin == "nominal" else out.with_name(out.stem + TWIN_SUFFIX)
+
 
 def _check(cfg: RelearnConfig) -> None:
     check_mh_settings(cfg.iterations, cfg.chains, cfg.step)
@@ -123,7 +146,13 @@ def _check(cfg: RelearnConfig) -> None:
         raise SpecError("--window must be a whole number of 10 ms control ticks")
     if cfg.max_windows is not None and cfg.max_windows < 1:
         raise SpecError("--max-windows must be >= 1")
-    for path, what in ((Path(cfg.out), "--out"), (cfg.report_dir / "report.json", "--report")):
+    if cfg.plant and cfg.twin != "nominal":
+        raise SpecError("--plant sets the learner's model only with --twin nominal (the twin "
+                        f"'{cfg.twin}' is the model otherwise)")
+    outputs = [(Path(cfg.out), "--out"), (cfg.report_dir / "report.json", "--report")]
+    if cfg.twin_out is not None:
+        outputs.append((cfg.twin_out, "the twin beside --out"))
+    for path, what in outputs:
         _check_writable(path, what)
 
 
@@ -183,7 +212,7 @@ def _windows_of(cfg: RelearnConfig
                             f"recorder did not finish); using its first "
                             f"{run.n_ticks * DT_TICK_S:.1f} s")
         knobs = run.metadata.get("plant", "")
-        if knobs and knobs != cfg.plant:
+        if knobs and knobs != cfg.plant and cfg.twin == "nominal":
             warnings.append(f"log {run.name} ran the plant with knobs '{knobs}'; the learner "
                                 f"trains on its own model ('{cfg.plant}' = nominal if empty)")
         cut.append(cut_windows(run, i, cfg.window_s, cfg.smoothing))
@@ -242,9 +271,19 @@ def relearn(cfg: RelearnConfig) -> dict:
     if version > MAX_VERSION:
         raise SpecError(f"theta {parent}: version {version0} + 1 does not fit the bus's 16-bit "
                         "ParamVersion")
-    plant = PlantParams.from_knobs(cfg.plant, noise=cfg.noise)
+    reused = None if cfg.twin in TWIN_MODES else Twin.load(cfg.twin)
     settings = RewardSettings(cfg.reward, cfg.q, count_ke=True)
     runs, cut, windows, warnings = _windows_of(cfg)
+    t_twin = time.perf_counter()
+    twin = reused
+    if cfg.twin == "identify":
+        twin = identify(runs, [w for c in cut for w in c.windows], smoothing=cfg.smoothing,
+                        seed=cfg.seed, command=cfg.command)
+    twin_wall = time.perf_counter() - t_twin
+    if twin is None:
+        plant = PlantParams.from_knobs(cfg.plant, noise=cfg.noise)
+    else:
+        plant = twin.plant_params(PlantParams.from_knobs("", noise=cfg.noise))
     logged = sorted({v for r in runs for v in r.param_versions})
     if logged and max(logged) >= version:
         warnings.append(f"the logged controller ran ParamVersion {max(logged)}: it refuses a "
@@ -252,9 +291,11 @@ def relearn(cfg: RelearnConfig) -> dict:
     winds = [w.wind for w in windows]
     initial = [(w.omega0_rad_s, w.i_l0_a) for w in windows]
 
-    def make() -> RolloutTarget:
+    def make(policy: Policy | None = None) -> RolloutTarget:
+        """The windows' target on ``plant``: theta -> the RBF policy, or always ``policy``."""
         return RolloutTarget(winds, cfg.window_s, plant, settings, noise=cfg.noise,
-                             initial=initial)
+                             initial=initial,
+                             policy_factory=None if policy is None else lambda _theta: policy)
 
     t0 = time.perf_counter()
     chains = run_chains(make, theta0, cfg.iterations, cfg.chains, cfg.seed, tag=RELEARN_TAG,
@@ -265,10 +306,16 @@ def relearn(cfg: RelearnConfig) -> dict:
     best, candidate, selection = select_chain(target, chains)
     guard, per_window = _guard(target, theta0, candidate)
     theta = candidate if guard["passed"] else theta0
+    rivals = _rivals(make, plant, twin is not None, guard, per_window)
     diag = chain_diagnostics(chains)
     policy = doc0.get("policy", "rbf-paper")
+    twin_record = _twin_record(cfg, twin, twin_wall)
     report = {
         "command": cfg.command,
+        "relearned": guard["passed"], "version": version,
+        "twin": None if twin is None else dict(twin.knobs),
+        "twin_info": twin_record,
+        "rivals": rivals,
         "input": {"theta": parent, "version": version0, "policy": policy,
                   "values": [float(x) for x in theta0]},
         "output": {"theta": cfg.out, "version": version, "kept_input": guard["kept_input"]},
@@ -276,7 +323,7 @@ def relearn(cfg: RelearnConfig) -> dict:
                      "chains": cfg.chains, "seed": cfg.seed, "reward": cfg.reward,
                      "q": settings.q_value, "count_ke": True, "step": cfg.step,
                      "adaptive": cfg.adaptive, "noise": cfg.noise, "plant": cfg.plant,
-                     "smoothing": cfg.smoothing, "max_windows": cfg.max_windows,
+                     "twin": cfg.twin, "smoothing": cfg.smoothing, "max_windows": cfg.max_windows,
                      "chain_tag": RELEARN_TAG},
         "runs": [_run_summary(i, r, c) for i, (r, c) in enumerate(zip(runs, cut))],
         "windows": [dict(w.as_json(), **scores) for w, scores in zip(windows, per_window)],
@@ -298,6 +345,7 @@ def relearn(cfg: RelearnConfig) -> dict:
         "normalisation": NORMALISATION[cfg.reward]
                          + (" with E_elec + KE_end - KE_start" if cfg.reward == "energy" else ""),
         "step": cfg.step, "adaptive": cfg.adaptive, "noise": cfg.noise, "plant": cfg.plant,
+        "twin": twin_record,
         "logs": [[str(f) for f in r.files] for r in runs],
         "window_s": cfg.window_s,
         "windows": [{"run": w.run, "start_s": round(w.start_s, 2)} for w in windows],
@@ -312,8 +360,50 @@ def relearn(cfg: RelearnConfig) -> dict:
         "wall_s": wall, "report": str(cfg.report_dir),
     }
     _write_report(cfg.report_dir, report, chains, theta0, cut, runs)
+    if twin is not None:
+        _write_atomic(cfg.twin_out, twin.to_json().encode())
     _write_atomic(Path(cfg.out), (json.dumps(theta_doc, indent=1) + "\n").encode())
     return report
+
+
+def _twin_record(cfg: RelearnConfig, twin: Twin | None, wall_s: float) -> dict:
+    """What OUT and the report say about the plant the theta was trained on: the mode, the TWIN
+    file written beside OUT, where the twin came from, its knobs and standard errors."""
+    if twin is None:
+        return {"mode": "nominal", "file": None, "plant": cfg.plant}
+    if cfg.twin == "identify":
+        twin.provenance["relearn_out"] = cfg.out
+    else:
+        twin.provenance["reused_from"] = cfg.twin
+    return {"mode": "identify" if cfg.twin == "identify" else "file",
+            "file": str(cfg.twin_out), "source": "identified from the logs"
+            if cfg.twin == "identify" else cfg.twin, "plant": twin.plant_text(),
+            "knobs": dict(twin.knobs), "se": dict(twin.se),
+            "residual_rms_rad_s": twin.residual_rms_rad_s,
+            "truth": twin.truth, "identify_wall_s": round(wall_s, 3)}
+
+
+def _rivals(make: Callable[[Policy | None], RolloutTarget], plant: PlantParams, on_twin: bool,
+            guard: dict, per_window: list[dict]) -> dict:
+    """The fair rivals on the relearning's windows, plant and guard seeds: the nominal kw2 and,
+    on a twin, kw2 with K from the twin's C_p curve (controller.twin). Per entry (input theta,
+    relearned candidate, kw2, kw2_twin): mean log J, summed energy E_elec + KE_end - KE_start [J]
+    and its ratio to the nominal kw2's; the kw2 entries also give their gain K [N m s^2/rad^2]."""
+    out = {"input": {"log_J": guard["log_J_input"],
+                     "energy_J": float(sum(w["energy_J_input"] for w in per_window))},
+           "relearned": {"log_J": guard["log_J_candidate"],
+                         "energy_J": float(sum(w["energy_J_candidate"] for w in per_window))}}
+    policies = {"kw2": kw2_policy(plant)}
+    if on_twin:
+        policies["kw2_twin"] = kw2_twin_policy(plant, plant)
+    for name, policy in policies.items():
+        log_j, energy = _per_window(make(policy), np.zeros(0), GUARD_SEEDS)
+        out[name] = {"log_J": float(log_j.mean()), "energy_J": float(energy.sum()),
+                     "gain_K": float(policy.prm[1])}
+    kw2_energy = out["kw2"]["energy_J"]
+    for entry in out.values():
+        entry["vs_kw2"] = entry["energy_J"] / kw2_energy if kw2_energy > 0 else None
+    return out
 
 
 def _run_summary(index: int, run: LoggedRun, cut: RunWindows) -> dict:

@@ -2,15 +2,19 @@
 
     bench relearn --log FILE.mcap [--log ...] --theta IN.json|rlmcmc --out OUT.json
                   [--window S] [--iterations N] [--chains K] [--seed N] [--reward energy|paper]
-                  [--q Q] [--step S] [--adaptive] [--noise on|off] [--plant K=V,...]
-                  [--smoothing spectral|wiener|none] [--max-windows N] [--report DIR]
+                  [--q Q] [--step S] [--adaptive] [--noise on|off]
+                  [--twin identify|nominal|TWIN.json] [--plant K=V,...] [--smoothing spectral|wiener|none] [--max-windows N] [--report DIR]
                   [--allow-evaluation-winds] [--processes N] [--no-progress] [--json]
 
 Cuts the logs (`bench run --log`, rotated parts included) into windows of S seconds of simulated
-time, skips windows with missing ticks, safe-law or protection, runs K RL-MCMC chains from the
-input theta on the logged winds (sensor noise removed) and writes OUT.json (version + 1) only if
-it scores at least as well as the input on those windows; otherwise OUT holds the input's
-values, with a note. Report (JSON, PNGs, chains) in DIR, default OUT's name + ".report".
+time, skips windows with missing ticks, safe-law or protection, identifies the turbine's twin
+from those windows (--twin identify, the default; nominal: the learner's own model; TWIN.json: a
+saved twin), runs K RL-MCMC chains from the input theta on the logged winds (sensor noise
+removed) rolling out the twin, and writes OUT.json (version + 1) only if it scores at least as
+well as the input on those windows and that twin; otherwise OUT holds the input's values, with
+a note. The twin goes beside OUT (OUT's name + ".twin.json"); the report scores the nominal kw2
+and kw2 on the twin beside the thetas. Report (JSON, PNGs, chains) in DIR, default OUT's name +
+".report".
 Decisions: learner/relearn.py and learner/logwindows.py.
 """
 
@@ -49,8 +53,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                    help="Robbins-Monro proposal scaling to 0.234 acceptance (not the paper's)")
     p.add_argument("--noise", choices=["on", "off"], default="on",
                    help="sensor noise in the training rollouts (default on)")
+    p.add_argument("--twin", default="identify", metavar="identify|nominal|TWIN.json",
+                   help="the plant the learner rolls out: identify the twin from the logs "
+                        "(default), the nominal model, or a saved twin file")
     p.add_argument("--plant", default="", metavar="K=V,...",
-                   help="the learner's plant model (default nominal; never read from the logs)")
+                   help="with --twin nominal: the learner's plant model (default nominal; "
+                        "never read from the logs)")
     p.add_argument("--smoothing", choices=["spectral", "wiener", "none"], default="spectral",
                    help="how the anemometer noise is removed from the logged wind")
     p.add_argument("--max-windows", type=int, default=None, metavar="N",
@@ -75,7 +83,7 @@ def _command(args: argparse.Namespace) -> str:
     parts += ["--theta", args.theta, "--out", args.out, "--window", f"{args.window:g}",
               "--iterations", str(args.iterations), "--chains", str(args.chains),
               "--seed", str(args.seed), "--reward", args.reward, "--step", f"{args.step:g}",
-              "--noise", args.noise, "--smoothing", args.smoothing]
+              "--noise", args.noise, "--twin", args.twin, "--smoothing", args.smoothing]
     for name in ("q", "plant", "max_windows", "report", "processes"):
         value = getattr(args, name)
         if value not in (None, ""):
@@ -93,6 +101,8 @@ def _inputs(args: argparse.Namespace) -> list:
     from dbc.mcap_format import rotated_files
 
     files = [f for log in args.log for f in [log, *rotated_files(log)]]
+    if args.twin not in ("identify", "nominal"):
+        files.append(args.twin)
     if args.theta != "rlmcmc":
         return files + [args.theta]
     try:
@@ -114,11 +124,12 @@ def run(args: argparse.Namespace) -> int:
         logs=args.log, theta=args.theta, out=args.out, window_s=args.window,
         iterations=args.iterations, chains=args.chains, seed=args.seed, reward=args.reward,
         q=args.q, step=args.step, adaptive=args.adaptive, noise=args.noise == "on",
-        plant=args.plant, smoothing=args.smoothing, max_windows=args.max_windows,
+        plant=args.plant, twin=args.twin, smoothing=args.smoothing, max_windows=args.max_windows,
         report=args.report, allow_evaluation_winds=args.allow_evaluation_winds,
         processes=args.processes, progress=not args.no_progress, command=_command(args))
     outputs = [Output("--out", cfg.out), Output("--report", cfg.report_dir, "dir",
-                                                 writes=REPORT_FILES)]
+                                                 writes=REPORT_FILES),
+               Output("--out's twin", cfg.twin_out)]
     with writing(outputs, _inputs(args)):  # no output may be a log or the input theta
         report = relearn(cfg)
     for text in report["warnings"]:
@@ -137,6 +148,18 @@ def run(args: argparse.Namespace) -> int:
     print(f"relearn: log J on the windows {g['log_J_input']:.6g} -> {g['log_J_candidate']:.6g}"
           + (f" (energy {gain:+.3%})" if gain is not None else "")
           + ", acceptance " + " ".join(f"{a:.2f}" for a in report["diagnostics"]["acceptance"]))
+    info = report["twin_info"]
+    if info["mode"] == "nominal":
+        print(f"relearn: plant model nominal{' with ' + info['plant'] if info['plant'] else ''}"
+              " (--twin nominal)")
+    else:
+        print(f"relearn: twin ({info['source']}): "
+              + ", ".join(f"{k} {v:.4g} +- {info['se'][k]:.2g}" for k, v in info["knobs"].items())
+              + f"; written to {info['file']}")
+    r = report["rivals"]
+    print("relearn: energy on the windows vs nominal kw2: "
+          + ", ".join(f"{name} {e['vs_kw2']:.4f}" for name, e in r.items()
+                      if e["vs_kw2"] is not None))
     verdict = "candidate written" if g["passed"] else "guard: kept the input theta's values"
     print(f"relearn: {verdict}; {report['output']['theta']} version "
           f"{report['output']['version']} (from {report['input']['version']}); report "
