@@ -45,7 +45,6 @@ import pytest
 
 from bench import guest
 
-pytestmark = pytest.mark.vcan
 
 REPO = guest.REPO
 DBC = REPO / "dbc" / "vawt.dbc"
@@ -63,6 +62,9 @@ SAFE_AFTER_TICKS = 10                  # bus.md: controller silent 100 ms -> saf
 RUN_TIMEOUT_S = 900.0                  # every process of the fixture, from its start (under load
                                        # in the guest, imports alone took 150-300 s per process)
 QUIET_S = 0.5
+# the module fixture's processes may take RUN_TIMEOUT_S: pytest-timeout's 600 s default (setup
+# included) must not cut them off first
+pytestmark = [pytest.mark.vcan, pytest.mark.timeout(RUN_TIMEOUT_S + 120.0)]
 ENERGY_KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "energy_error_J", "ke_end_J",
                "energy_friction_J", "energy_copper_J", "max_current_A", "max_voltage_V",
                "max_omega_rad_s", "efficiency_aero", "efficiency_elec")
