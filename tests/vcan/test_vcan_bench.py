@@ -45,7 +45,6 @@ import pytest
 
 from bench import guest
 
-
 REPO = guest.REPO
 DBC = REPO / "dbc" / "vawt.dbc"
 CANDUMP = shutil.which("candump")
