@@ -28,6 +28,7 @@ from bench.commands.common import (
     writing,
 )
 from bench.commands.push import add_key_file_arg
+from bench.live_address import add_live_args, listen_address
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -48,16 +49,21 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="lockstep: wall seconds the plant waits for a tick's command "
                              "(default 0.25; raise it on slow machines)")
     add_key_file_arg(parser)
+    add_live_args(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from contextlib import nullcontext
+
     from bench.orchestration.probe import probe_bus
     from bench.orchestration.result import supervise
     from bench.orchestration.spec import BenchSpec
     from dbc.auth import controller_key_file
     from dbc.bus import resolve_bus
 
+    live = (None if args.live is None  # a bad address or a port in use: one line, exit 2
+            else listen_address(args.live, args.live_allow_remote, "run"))
     bus = resolve_bus(args.interface, args.channel)
     key_file = controller_key_file(args.key_file)  # a bad key file: one line, exit 2
     spec = BenchSpec(args.wind, args.controller, args.duration, args.plant, args.noise, args.seed,
@@ -83,7 +89,12 @@ def run(args: argparse.Namespace) -> int:
         elif threads:
             sys.stderr.write(f"bench run: nodes run as threads of this process on "
                              f"{bus.describe()}\n")
-        result = supervise(supervisor, spec, bus, log=args.log, scenario=scenario)
+        if live is not None:  # the server and its listener node before any node (docs/live.md)
+            from bench.live import announced_live_view
+        with nullcontext() if live is None else announced_live_view(bus, live, "run") as viewer:
+            result = supervise(supervisor, spec, bus, log=args.log, scenario=scenario)
+        if viewer is not None:
+            result["live"] = viewer.report()
     if not args.json:
         result = {k: v for k, v in result.items() if k != "nodes"}
     print_metrics(result, args.json)

@@ -14,6 +14,7 @@ import sys
 
 from bench.commands.common import positive_number, positive_seconds, seed_number
 from bench.commands.push import add_key_file_arg
+from bench.live_address import add_live_args, listen_address
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -45,10 +46,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--lockstep-timeout", type=positive_seconds, default=0.25, metavar="S",
                         help="wall seconds the plant waits for a tick's command (default 0.25)")
     add_key_file_arg(parser)
+    add_live_args(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from contextlib import nullcontext
     from pathlib import Path
 
     from bench.commands.common import Output, interrupt_status, print_metrics, spec_files, writing
@@ -58,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
     from dbc.auth import controller_key_file
     from dbc.bus import resolve_bus
 
+    live = (None if args.live is None  # a bad address or a port in use: one line, exit 2
+            else listen_address(args.live, args.live_allow_remote, "soak"))
     bus = resolve_bus(args.interface, args.channel)
     threads = bus.node_threads(args.nodes)
     validate(args.hours, args.wind, args.controller, args.plant, threads)
@@ -67,10 +72,15 @@ def run(args: argparse.Namespace) -> int:
         probe_bus(bus)  # before the offline reference and any node
         if bus.notice:
             sys.stderr.write(bus.notice + "\n")
-        summary = soak(args.hours, bus, wind=args.wind, controller=args.controller,
-                       faults=args.faults, seed=args.seed, noise=args.noise, plant=args.plant,
-                       lockstep_timeout_s=args.lockstep_timeout, nodes=args.nodes,
-                       key_file=key_file)
+        if live is not None:  # the server and its listener node before any node (docs/live.md)
+            from bench.live import announced_live_view
+        with nullcontext() if live is None else announced_live_view(bus, live, "soak") as viewer:
+            summary = soak(args.hours, bus, wind=args.wind, controller=args.controller,
+                           faults=args.faults, seed=args.seed, noise=args.noise, plant=args.plant,
+                           lockstep_timeout_s=args.lockstep_timeout, nodes=args.nodes,
+                           key_file=key_file)
+        if viewer is not None:
+            summary["live"] = viewer.report()
         samples = summary.pop("samples")
         paths = write_outputs(summary, samples, Path(args.out))
     if args.json:

@@ -1,0 +1,284 @@
+"""Watch a running bench live: a Foxglove WebSocket server fed by a listener node (docs/live.md).
+
+:func:`live_view` starts foxglove-sdk's WebSocket server (protocol ``foxglove.websocket.v1``) and
+a :class:`LiveNode` on the bus, for as long as a bus run lasts (`bench run --live`,
+`bench soak --live`). The node only listens: it sends nothing and installs no kernel filter.
+
+Channels: ``/can/<MessageName>`` for every DBC message, under the recorder's topics and JSON
+schemas (:mod:`dbc.mcap_format`, docs/bus.md "MCAP logs"), decoded by the same rule, so a live
+message equals the MCAP log's record of the same frame; and ``/live/derived`` (P* vs P_elec,
+lambda, omega vs omega*, efficiency so far). ``log_time`` is the frame's receive time in ns, as
+in the log.
+
+Rate: at most ``rate_hz`` messages per second per channel (default 20, wall clock). The node
+wakes every 1 / rate_hz s, drains every frame queued on its bus, and publishes the latest frame
+of each message heard since the last round; everything in between is dropped (the MCAP recorder
+stays the source of truth). Draining in rounds instead of a Notifier wake-up per frame is what
+keeps the bench's lockstep speed (docs/live.md, docs/performance.md).
+
+Clients: any number, or none (then nothing is serialised). A client that connects late gets the
+server's ``advertise`` of every channel, with its schema. A slow or stalled client never slows
+the bench: the SDK queues at most ``backlog`` messages per client and drops the oldest beyond
+that; publishing never waits for a client.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import re
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import can
+import foxglove
+from foxglove import Channel, Context, Schema
+
+from bench.live_address import url
+from dbc.bus import BusConfig, grow_receive_buffer
+from dbc.database import database
+from dbc.errors import SpecError
+from dbc.mcap_format import DecodeFailure, FrameDecoder, message_schema, timestamp_ns, topic_for
+from dbc.node import Node
+from dbc.ticks import at_or_after
+from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w
+
+RATE_HZ = 20.0  # messages per second per channel, wall clock (docs/live.md)
+BACKLOG = 1024  # messages queued per client before the SDK drops the oldest (its default)
+TOPIC_DERIVED = "/live/derived"
+DERIVED_SCHEMA_NAME = "bench.LiveDerived"
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
+
+
+# ---- the channels -------------------------------------------------------------------------------
+
+def derived_schema() -> dict[str, Any]:
+    """JSON schema of ``/live/derived``: one sample of the derived figures."""
+    def number(description: str) -> dict[str, str]:
+        return {"type": "number", "description": description}
+
+    props = {
+        "tick": {"type": "integer", "minimum": 0, "description": "control tick of the sample"},
+        "t_s": number("simulated time, tick * 10 ms [s]"),
+        "U_w": number("measured wind speed [m/s]"),
+        "omega_r": number("measured rotor speed [rad/s]"),
+        "omega_star": number("optimal rotor speed lambda* U_w / r_r, nominal model [rad/s]"),
+        "lambda": number("tip-speed ratio omega_r r_r / max(U_w, 0.1 m/s) [-]"),
+        "lambda_star": number("optimal tip-speed ratio of the nominal model [-]"),
+        "P_star_W": number("ideal power rho C_p* r_r l_b U_w^3 [W]"),
+        "P_elec_W": number("measured load power V_L I_L [W]"),
+        "E_star_J": number("integral of P_star_W over the samples so far [J]"),
+        "E_elec_J": number("integral of P_elec_W over the samples so far [J]"),
+        "efficiency_elec": number("E_elec_J / E_star_J so far (0 before any wind) [-]"),
+    }
+    return {"title": DERIVED_SCHEMA_NAME, "type": "object", "properties": props,
+            "required": list(props), "additionalProperties": False,
+            "description": "Derived from sampled PlantMeasA/B pairs of one tick (bench/live.py); "
+                           "trapezoids over the ticks between samples; sensor readings, so "
+                           "efficiency_elec estimates the run's figure"}
+
+
+def _schema(name: str, schema: dict[str, Any]) -> Schema:
+    return Schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode())
+
+
+class LiveServer:
+    """foxglove-sdk's WebSocket server with a context of its own and one channel per DBC message
+    (topics and schemas of :mod:`dbc.mcap_format`) plus ``/live/derived``."""
+
+    def __init__(self, host: str, port: int, backlog: int = BACKLOG):
+        # the SDK logs through Python logging (a client's failed handshake, a dropped client):
+        # nothing a bench user acts on, so it stays off the terminal
+        logging.getLogger("foxglove").setLevel(logging.CRITICAL)
+        self.context = Context()
+        try:
+            self.server = foxglove.start_server(name="vawt-hil-bench", host=host, port=port,
+                                                context=self.context,
+                                                message_backlog_size=backlog)
+        except RuntimeError as exc:  # FoxgloveError: Failed to bind port: <reason> (os error N)
+            why = re.sub(r"\s*\(os error \d+\)$", "", str(exc).split("Failed to bind port:")[-1])
+            raise SpecError(f"--live {host}:{port}: cannot listen there: "
+                            f"{why.strip().lower()}") from None
+        self.port: int = self.server.port
+        self.channels: dict[str, Channel] = {
+            m.name: Channel(topic_for(m.name), schema=_schema(m.name, message_schema(m)),
+                            message_encoding="json", context=self.context)
+            for m in database().messages}
+        self.derived = Channel(TOPIC_DERIVED, schema=_schema(DERIVED_SCHEMA_NAME, derived_schema()),
+                               message_encoding="json", context=self.context)
+
+    def close(self) -> None:
+        for ch in (*self.channels.values(), self.derived):
+            ch.close()
+        self.server.stop()
+
+
+# ---- the node -----------------------------------------------------------------------------------
+
+class LiveNode(Node):
+    """Listens to every frame and publishes, ``rate_hz`` times a second (wall clock), the latest
+    frame of each DBC message heard since the last round, plus one derived sample."""
+
+    role = "live"
+    consumes = None  # every frame: no kernel filter
+    receive_buffer_bytes = 2 * 1024 * 1024  # SocketCAN: ~2500 frames queued between two rounds
+
+    def __init__(self, bus: BusConfig, server: LiveServer, rate_hz: float = RATE_HZ):
+        super().__init__(bus)
+        self.server = server
+        self.period_s = 1.0 / rate_hz
+        self.frames = FrameDecoder(database())
+        self._id_a = database().get_message_by_name("PlantMeasA").frame_id
+        self._id_b = database().get_message_by_name("PlantMeasB").frame_id
+        self._latest: dict[tuple[int, bool], can.Message] = {}
+        self._pair: tuple[can.Message | None, can.Message] | None = None
+        plant = PlantParams()
+        self.r_r_m, self.u_floor_m_s = plant.r_r_m, plant.u_floor_m_s
+        self.dt_s = plant.dt_control_s
+        self.p_star_coeff = float(p_star_w(1.0))  # P* = coeff * U^3 [W / (m/s)^3]
+        self.status_tick: int | None = None
+        self._last: tuple[int, float, float] | None = None  # tick, P*, P_elec of the last sample
+        self.e_star_j = self.e_elec_j = 0.0
+        self.published = 0
+        self.rounds = 0
+        self.max_round_ms = 0.0
+        self.decode_failures = 0
+
+    def start(self) -> None:
+        """Open the bus without a Notifier: main() drains it in rounds."""
+        self._bus = self.bus_config.open()
+        self.receive_buffer_granted = grow_receive_buffer(self._bus, self.receive_buffer_bytes)
+
+    def main(self) -> None:
+        next_round = time.monotonic()
+        while not self.stopping.is_set():
+            next_round += self.period_s
+            self.stopping.wait(max(0.0, next_round - time.monotonic()))
+            next_round = max(next_round, time.monotonic())  # behind: no burst of rounds
+            self._round()
+        self._round()  # the last frames of the run
+
+    def _round(self) -> None:
+        t0 = time.perf_counter()
+        self._drain()
+        self._publish()
+        self.rounds += 1
+        self.max_round_ms = max(self.max_round_ms, (time.perf_counter() - t0) * 1e3)
+
+    def _drain(self) -> None:
+        """Every queued frame: keep the latest per ID, and the last PlantMeasA/B pair (the plant
+        sends A then B each tick)."""
+        bus, latest, id_a, id_b = self._bus, self._latest, self._id_a, self._id_b
+        n = 0
+        while (msg := bus.recv(0.0)) is not None:
+            n += 1
+            key = (msg.arbitration_id, msg.is_extended_id)
+            if key[0] == id_b and not key[1]:
+                self._pair = (latest.get((id_a, False)), msg)
+            latest[key] = msg
+        self.decoder.received += n
+
+    def _decode(self, msg: can.Message) -> tuple[str, dict[str, Any]] | None:
+        message = self.frames.message_for(msg)
+        if message is None:
+            return None  # unknown ID: raw only, as in the log
+        try:
+            return message.name, self.frames.decode(message, msg)
+        except DecodeFailure:
+            self.decode_failures += 1
+            return None
+
+    def _publish(self) -> None:
+        latest, self._latest = self._latest, {}
+        for msg in latest.values():
+            decoded = self._decode(msg)
+            if decoded is None:
+                continue
+            name, record = decoded
+            if name == "PlantStatus":
+                self.status_tick = record["Tick"]
+            self.server.channels[name].log(_JSON(record).encode(), log_time=timestamp_ns(msg))
+            self.published += 1
+        pair, self._pair = self._pair, None
+        if pair is not None and pair[0] is not None:
+            self._publish_derived(*pair)
+
+    def _publish_derived(self, msg_a: can.Message, msg_b: can.Message) -> None:
+        a, b = self._decode(msg_a), self._decode(msg_b)
+        if a is None or b is None or a[1]["MeasA_Tick16"] != b[1]["MeasB_Tick16"]:
+            return
+        a, b = a[1], b[1]
+        tick16 = a["MeasA_Tick16"]
+        # the latest PlantStatus is of the pair's tick k, of k - 1 (its status not heard yet) or
+        # of k + 1 (the DONE after the last tick): the pair's full tick is the first at or after
+        # status - 1 with these low 16 bits
+        tick = (tick16 if self.status_tick is None
+                else int(at_or_after(self.status_tick - 1, tick16)))
+        u, w = a["U_w"], a["Omega_r"]
+        p_star, p_elec = self.p_star_coeff * u**3, b["V_L"] * b["I_L"]
+        if self._last is not None and tick > self._last[0]:
+            dt = (tick - self._last[0]) * self.dt_s
+            self.e_star_j += 0.5 * (p_star + self._last[1]) * dt
+            self.e_elec_j += 0.5 * (p_elec + self._last[2]) * dt
+        if self._last is None or tick > self._last[0]:
+            self._last = (tick, p_star, p_elec)
+        sample = {
+            "tick": tick, "t_s": tick * self.dt_s, "U_w": u, "omega_r": w,
+            "omega_star": LAMBDA_STAR * u / self.r_r_m,
+            "lambda": w * self.r_r_m / max(u, self.u_floor_m_s), "lambda_star": LAMBDA_STAR,
+            "P_star_W": p_star, "P_elec_W": p_elec, "E_star_J": self.e_star_j,
+            "E_elec_J": self.e_elec_j,
+            "efficiency_elec": self.e_elec_j / self.e_star_j if self.e_star_j > 0 else 0.0,
+        }
+        if all(math.isfinite(v) for v in sample.values()):
+            self.server.derived.log(_JSON(sample).encode(), log_time=timestamp_ns(msg_b))
+            self.published += 1
+
+    def result(self) -> dict:
+        return {"port": self.server.port, "rate_hz": 1.0 / self.period_s,
+                "messages_published": self.published, "rounds": self.rounds,
+                "max_round_ms": round(self.max_round_ms, 3),
+                "decode_failures": self.decode_failures,
+                "receive_buffer_bytes": self.receive_buffer_granted}
+
+
+@contextmanager
+def live_view(bus: BusConfig, host: str, port: int, rate_hz: float = RATE_HZ,
+              backlog: int = BACKLOG) -> Iterator[LiveNode]:
+    """The WebSocket server on ``host:port`` and a :class:`LiveNode` on ``bus`` (a thread of this
+    process), for the duration of the ``with`` block (a bus run started inside it). SpecError
+    (one line) when the server cannot listen there (port in use, address not on this machine).
+    ``rate_hz``: messages per second per channel; ``backlog``: messages queued per client."""
+    server = LiveServer(host, port, backlog)
+    node = LiveNode(bus, server, rate_hz)
+
+    def target() -> None:
+        try:
+            node.run()
+        finally:
+            node.started.set()  # a node that failed to open its bus: the with block goes on
+
+    thread = threading.Thread(target=target, name="bench-live", daemon=True)
+    try:
+        thread.start()
+        node.started.wait(10.0)
+        yield node
+    finally:
+        node.stop()
+        thread.join(10.0)
+        server.close()
+
+
+
+@contextmanager
+def announced_live_view(bus: BusConfig, address: tuple[str, int], verb: str) -> Iterator[LiveNode]:
+    """:func:`live_view` on ``address`` (host, port), with a notice line on stderr."""
+    with live_view(bus, *address) as node:
+        sys.stderr.write(f"bench {verb}: live view on {url(*address)} (Foxglove: open "
+                         f"connection, Foxglove WebSocket; layout docs/foxglove-layout.json)\n")
+        yield node
