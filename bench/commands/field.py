@@ -1,0 +1,141 @@
+"""`bench field`: the field loop as one command (docs/cli.md "bench field").
+
+    bench field --plant K=V,... --out DIR [--rounds 4] [--round-minutes 15]
+                [--wind dryden:seed=4000] [--theta IN.json|rlmcmc] [--heldout-wind SPEC]
+                [--heldout-duration 600] [--seed 1] [--key-file KEY] [--window 150]
+                [--iterations 300] [--chains 2] [--max-windows N] [--interface NAME --channel CH]
+                [--lockstep-timeout 1] [--processes N] [--no-progress] [--json]
+
+Each round runs the bus in lockstep on the aged plant with the controller's theta, logging to
+DIR/round-K.mcap; identifies the twin and relearns from every log so far (as `bench relearn`
+does); scores the new theta, the nominal kw2, kw2 on the twin and the aged plant's oracle on a
+held-out wind offline; and pushes the new theta to the controller over CAN (authenticated with a
+key file) at the start of the next round's run. Writes report.md, report.json and field.png.
+Decisions: bench/field.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from bench.commands.common import Output, positive_int, positive_number, seed_number, writing
+from bench.commands.push import add_key_file_arg
+
+positive_minutes = positive_number("simulated minutes")
+positive_seconds = positive_number("s")
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("field", help="the field loop: run, identify, relearn, push, "
+                                            "repeat", description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--plant", default="", metavar="K=V,...",
+                   help="the aged plant's knobs: cp_amp, tsr_scale, friction, inertia "
+                        "(default nominal)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--rounds", type=int, default=4, help="rounds (default 4)")
+    p.add_argument("--round-minutes", type=positive_minutes, default=15.0, metavar="M",
+                   help="simulated minutes per round (default 15)")
+    p.add_argument("--wind", default="dryden:seed=4000", metavar="SPEC",
+                   help="the field wind; a Dryden or Kaimal seed advances by one per round; "
+                        "seeds >= 1000 (default dryden:seed=4000)")
+    p.add_argument("--theta", default="rlmcmc", metavar="IN.json|rlmcmc",
+                   help="the theta the controller starts with (default rlmcmc)")
+    p.add_argument("--heldout-wind", default=None, metavar="SPEC",
+                   help="the held-out wind (default Dryden, the seed after the rounds')")
+    p.add_argument("--heldout-duration", type=positive_seconds, default=600.0, metavar="S",
+                   help="held-out simulated seconds (default 600)")
+    p.add_argument("--seed", type=seed_number, default=1,
+                   help="noise seed of round 1 (round k: + k - 1), the held-out run's and the "
+                        "chains' seed (default 1)")
+    add_key_file_arg(parser=p)
+    p.add_argument("--window", type=positive_seconds, default=150.0, metavar="S",
+                   help="relearning window, simulated seconds (default 150)")
+    p.add_argument("--iterations", type=int, default=300,
+                   help="MH iterations per chain per round (default 300)")
+    p.add_argument("--chains", type=int, default=2, help="chains per round (default 2)")
+    p.add_argument("--max-windows", type=positive_int, default=None, metavar="N",
+                   help="relearn on at most N windows, evenly spread (default all)")
+    p.add_argument("--processes", type=positive_int, default=None,
+                   help="relearning worker processes (default automatic)")
+    p.add_argument("--interface", metavar="NAME", help="python-can interface (default virtual)")
+    p.add_argument("--channel", metavar="CH", help="python-can channel")
+    p.add_argument("--lockstep-timeout", type=positive_seconds, default=1.0, metavar="S",
+                   help="wall seconds the plant waits for a tick's command (default 1)")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--json", action="store_true", help="print report.json's object on stdout")
+    p.set_defaults(func=run)
+
+
+def _command(args: argparse.Namespace) -> str:
+    """The full command line of this run, defaults included (provenance)."""
+    import shlex
+
+    parts = ["bench", "field", "--plant", args.plant, "--out", args.out,
+             "--rounds", str(args.rounds), "--round-minutes", f"{args.round_minutes:g}",
+             "--wind", args.wind, "--theta", args.theta,
+             "--heldout-duration", f"{args.heldout_duration:g}", "--seed", str(args.seed),
+             "--window", f"{args.window:g}", "--iterations", str(args.iterations),
+             "--chains", str(args.chains), "--lockstep-timeout", f"{args.lockstep_timeout:g}"]
+    for name in ("heldout_wind", "max_windows", "interface", "channel", "processes"):
+        value = getattr(args, name)
+        if value is not None:
+            parts += [f"--{name.replace('_', '-')}", str(value)]
+    return shlex.join(parts)
+
+
+def _outputs(rounds: int) -> tuple[str, ...]:
+    """Every file and folder bench field writes into DIR (bench/field.py FieldConfig)."""
+    from bench.field_report import FILES
+
+    per_round = [name for k in range(1, rounds + 1)
+                 for name in (f"round-{k}.mcap", f"theta-{k}.json", f"theta-{k}.twin.json",
+                              f"relearn-{k}")]
+    return (*FILES, *per_round)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import sys
+    from pathlib import Path
+
+    from bench.commands.common import spec_files
+    from bench.field import FieldConfig, check_field, run_field
+    from bench.field_report import energy_table, round_line, twin_table, write_report
+    from controller.thetas import shipped_theta_path
+
+    cfg = FieldConfig(
+        out=Path(args.out), plant=args.plant, rounds=args.rounds,
+        round_s=round(args.round_minutes * 60.0, 2), wind=args.wind, theta=args.theta,
+        heldout_wind=args.heldout_wind, heldout_s=args.heldout_duration, seed=args.seed,
+        key_file=args.key_file, interface=args.interface, channel=args.channel,
+        lockstep_timeout_s=args.lockstep_timeout, window_s=args.window,
+        iterations=args.iterations, chains=args.chains, max_windows=args.max_windows,
+        processes=args.processes, progress=not args.no_progress, command=_command(args))
+    plan = check_field(cfg)  # bad input: one line, exit 2, nothing written
+    theta_file = shipped_theta_path() if args.theta == "rlmcmc" else args.theta
+    inputs = [theta_file, *spec_files(args.wind, args.heldout_wind)]
+    if plan.key is not None:
+        inputs.append(plan.key.path)
+    if plan.key is None:
+        sys.stderr.write("bench field: no key (--key-file or $BENCH_PARAM_KEY_FILE): the "
+                         "pushes go unauthenticated and the controller takes them on CRC alone\n")
+
+    def on_round(row: dict) -> None:
+        if not args.json:
+            from tqdm import tqdm
+
+            tqdm.write(round_line(row), file=sys.stdout)
+
+    with writing([Output("--out", cfg.out, "dir", writes=_outputs(cfg.rounds))], inputs):
+        report = run_field(cfg, plan, on_round)
+        write_report(cfg.out, report)
+    if args.json:
+        sys.stdout.write(json.dumps(report, default=float) + "\n")
+        return 0
+    print(twin_table(report))
+    print()
+    print(energy_table(report))
+    print(f"field: report {cfg.out / 'report.md'}, {cfg.out / 'report.json'}, "
+          f"{cfg.out / 'field.png'}")
+    return 0
