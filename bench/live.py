@@ -1,6 +1,7 @@
 """Watch a running bench live: a Foxglove WebSocket server fed by a listener node (docs/live.md).
 
-:func:`live_view` starts foxglove-sdk's WebSocket server (protocol ``foxglove.websocket.v1``) and
+:func:`live_view` starts foxglove-sdk's WebSocket server (Foxglove's WebSocket protocol v1, which
+the SDK names ``foxglove.sdk.v1``: docs/live.md "Protocol name") and
 a :class:`LiveNode` on the bus, for as long as a bus run lasts (`bench run --live`,
 `bench soak --live`). The node only listens: it sends nothing and installs no kernel filter.
 
@@ -148,6 +149,7 @@ class LiveNode(Node):
         self.rounds = 0
         self.max_round_ms = 0.0
         self.decode_failures = 0
+        self.cpu_s = 0.0  # CPU time of this node's thread [s] (not the SDK's own threads)
 
     def start(self) -> None:
         """Open the bus without a Notifier: main() drains it in rounds."""
@@ -155,6 +157,7 @@ class LiveNode(Node):
         self.receive_buffer_granted = grow_receive_buffer(self._bus, self.receive_buffer_bytes)
 
     def main(self) -> None:
+        cpu0 = time.thread_time()
         next_round = time.monotonic()
         while not self.stopping.is_set():
             next_round += self.period_s
@@ -162,6 +165,7 @@ class LiveNode(Node):
             next_round = max(next_round, time.monotonic())  # behind: no burst of rounds
             self._round()
         self._round()  # the last frames of the run
+        self.cpu_s = time.thread_time() - cpu0
 
     def _round(self) -> None:
         t0 = time.perf_counter()
@@ -242,7 +246,7 @@ class LiveNode(Node):
     def result(self) -> dict:
         return {"port": self.server.port, "rate_hz": 1.0 / self.period_s,
                 "messages_published": self.published, "rounds": self.rounds,
-                "max_round_ms": round(self.max_round_ms, 3),
+                "max_round_ms": round(self.max_round_ms, 3), "cpu_s": round(self.cpu_s, 3),
                 "decode_failures": self.decode_failures,
                 "receive_buffer_bytes": self.receive_buffer_granted}
 

@@ -100,11 +100,13 @@ def assert_live_equals_log(client: Client, log: Path) -> int:
     tick (and has the log's log_time); returns how many were compared."""
     compared = 0
     for name, tick_key in TICK16.items():
-        logged = {rec[tick_key]: (t, rec) for t, rec in read_decoded(str(log), name)}
+        logged: dict[int, list] = {}  # a tick may have several frames: the DONE status twice,
+        for t, rec in read_decoded(str(log), name):  # a holding controller's repeated command
+            logged.setdefault(rec[tick_key], []).append((t, rec))
         live = client.on(topic_for(name))
         assert live, name
         for t, rec in live:
-            assert logged[rec[tick_key]] == (t, rec), name
+            assert (t, rec) in logged[rec[tick_key]], name
             compared += 1
     return compared
 
@@ -234,6 +236,27 @@ def test_the_sdk_speaks_the_v1_messages_under_the_name_foxglove_sdk_v1(bus):
         assert client.ws.subprotocol == SUBPROTOCOL
         assert client.info["op"] == "serverInfo" and client.info["name"] == "vawt-hil-bench"
         client.close()
+
+
+def test_the_layout_plots_only_what_the_server_advertises(bus):
+    """docs/foxglove-layout.json: every series is TOPIC.FIELD of an advertised channel whose
+    schema has FIELD (omega vs omega*, P vs P*, I_L, faults)."""
+    layout = json.loads((REPO / "docs" / "foxglove-layout.json").read_text())
+    port = free_port()
+    with live_view(bus, "127.0.0.1", port):
+        client = Client(port)
+        client.close()
+    schemas = {c["topic"]: json.loads(c["schema"])["properties"] for c in client.channels.values()}
+    def panels(node):  # the panel ids at the leaves of the layout tree
+        return [node] if isinstance(node, str) else panels(node["first"]) + panels(node["second"])
+
+    assert sorted(panels(layout["layout"])) == sorted(layout["configById"])
+    paths = [p["value"] for panel in layout["configById"].values() for p in panel["paths"]]
+    for path in paths:
+        topic, field = path.split(".")
+        assert field in schemas[topic], path
+    assert {"/can/PlantMeasA.Omega_r", "/live/derived.omega_star", "/live/derived.P_star_W",
+            "/live/derived.P_elec_W", "/can/PlantMeasB.I_L", "/can/PlantStatus.Faults"} <= set(paths)
 
 
 def test_the_address_rule(capsys):
