@@ -1,7 +1,7 @@
 """Relearning on the twin (`bench relearn --twin`) and the fair rival `kw2:twin=FILE.json`
 (docs/learning.md "Relearning on the twin", docs/cli.md).
 
-One 60 s lockstep run of rlmcmc on the virtual bus, on a rotor aged to tsr_scale 1.15 (training
+One 40 s lockstep run of rlmcmc on the virtual bus, on a rotor aged to tsr_scale 1.15 (training
 wind dryden:seed=1000), is logged once for the module; relearning uses 20 s windows and a few
 iterations of one chain, so each relearning takes seconds.
 """
@@ -40,9 +40,9 @@ def aged_log(tmp_path_factory) -> Path:
     from dbc.bus import resolve_bus
 
     path = tmp_path_factory.mktemp("twin") / "aged.mcap"
-    result = run_bench(BenchSpec(WIND, "rlmcmc", 60.0, plant=AGED, lockstep_timeout_s=0.05),
+    result = run_bench(BenchSpec(WIND, "rlmcmc", 40.0, plant=AGED, lockstep_timeout_s=0.05),
                        resolve_bus("virtual"), log=str(path))
-    assert result["ticks"] == 6000
+    assert result["ticks"] == 4000
     return path
 
 
@@ -96,7 +96,7 @@ def test_identified_twin_is_saved_beside_the_theta_and_named_by_it(identified):
     assert twin.knobs == theta["twin"]["knobs"] == report["twin"]
     assert twin.provenance["logs"] and twin.provenance["relearn_out"] == str(out)
     assert twin.truth["tsr_scale"] == 1.15              # the log's metadata, for the report
-    # one minute of log already points the right way: the aged rotor's optimum moved up
+    # 40 s of log already point the right way: the aged rotor's optimum moved up
     assert twin.knobs["tsr_scale"] == pytest.approx(1.15, rel=0.03)
     rivals = report["rivals"]
     assert set(rivals) == {"input", "relearned", "kw2", "kw2_twin"}
