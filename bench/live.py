@@ -136,6 +136,7 @@ class LiveNode(Node):
         self.frames = FrameDecoder(database())
         self._id_a = database().get_message_by_name("PlantMeasA").frame_id
         self._id_b = database().get_message_by_name("PlantMeasB").frame_id
+        self._id_status = database().get_message_by_name("PlantStatus").frame_id
         self._latest: dict[tuple[int, bool], can.Message] = {}
         self._pair: tuple[can.Message | None, can.Message] | None = None
         plant = PlantParams()
@@ -187,10 +188,15 @@ class LiveNode(Node):
             latest[key] = msg
         self.decoder.received += n
 
-    def _decode(self, msg: can.Message) -> tuple[str, dict[str, Any]] | None:
+    def _decode(self, msg: can.Message,
+                only_if_watched: bool = False) -> tuple[str, dict[str, Any]] | None:
+        """(message name, record) of a DBC frame that passes the recorder's rule; None for an
+        unknown ID (raw only, as in the log), a failure, or, with ``only_if_watched``, a
+        channel no client subscribes to."""
         message = self.frames.message_for(msg)
-        if message is None:
-            return None  # unknown ID: raw only, as in the log
+        if message is None or (only_if_watched
+                               and not self.server.channels[message.name].has_sinks()):
+            return None
         try:
             return message.name, self.frames.decode(message, msg)
         except DecodeFailure:
@@ -200,7 +206,8 @@ class LiveNode(Node):
     def _publish(self) -> None:
         latest, self._latest = self._latest, {}
         for msg in latest.values():
-            decoded = self._decode(msg)
+            # PlantStatus always: the derived samples need its tick
+            decoded = self._decode(msg, only_if_watched=msg.arbitration_id != self._id_status)
             if decoded is None:
                 continue
             name, record = decoded
