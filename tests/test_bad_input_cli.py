@@ -211,6 +211,13 @@ def test_relative_and_dotted_paths_are_the_same_input(files, capsys, monkeypatch
                               "trained/../log.mcap"], "is also an input", files, capsys)
 
 
+def test_the_files_a_spec_reads_are_inputs_no_output_may_overwrite():
+    from bench.commands.common import spec_files
+
+    assert spec_files("file:w.csv", "rbf:t.json", "kw2:twin=twin.json", "kw2", "dryden:seed=1",
+                      None) == ["w.csv", "t.json", "twin.json"]
+
+
 def test_a_missing_output_folder_is_fine_and_the_check_creates_nothing(tmp_path):
     """A folder that does not exist yet is created by the verb when it writes (bench run --log
     out/run.mcap on a fresh clone); checking it creates nothing."""
