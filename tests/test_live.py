@@ -23,6 +23,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
+from bench.cli import main
 from bench.live import live_view
 from bench.live_address import DEFAULT_ADDRESS, check_address
 from bench.orchestration.runner import run_bench
@@ -160,21 +161,15 @@ def test_a_late_client_gets_the_schemas_and_the_values_of_the_mcap_log(bus, tmp_
 
 def test_bench_run_live_from_the_command_line(tmp_path):
     """`bench run --interface virtual --live 127.0.0.1:PORT --log X.mcap`: a client connected
-    while it runs (realtime, 4 s) gets the log's values."""
+    while it runs (realtime, 3 s) gets the log's values."""
     port = free_port()
     log = tmp_path / "x.mcap"
     cmd = [sys.executable, "-m", "bench", "run", "--interface", "virtual", "--wind", "step:9",
-           "--controller", "kw2", "--duration", "4", "--mode", "realtime",
+           "--controller", "kw2", "--duration", "3", "--mode", "realtime",
            "--live", f"127.0.0.1:{port}", "--log", str(log), "--json"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=dict(os.environ, PYTHONWARNINGS="error"))
-    deadline = time.monotonic() + 30
-    client = None
-    while client is None and time.monotonic() < deadline and proc.poll() is None:
-        try:
-            client = Client(port)
-        except OSError:
-            time.sleep(0.1)
+    client = connect_while(proc, port)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     assert client is not None
@@ -185,24 +180,47 @@ def test_bench_run_live_from_the_command_line(tmp_path):
     assert f"live view on ws://127.0.0.1:{port}" in err
 
 
-@pytest.mark.parametrize("argv,message", [
-    (["--live", "0.0.0.0:8765"], "not a loopback address; pass --live-allow-remote"),
-    (["--live", "127.0.0.1"], "expected HOST:PORT"),
-    (["--live", "127.0.0.1:99999"], "port must be 1..65535"),
-    (["--live", "example.org:8765"], "HOST must be an IP address or localhost"),
-])
-def refused(tmp_path: Path, *live_argv: str) -> str:
-    """Run `bench run ... --log X.mcap LIVE_ARGV` expecting bad input: exit 2, one line on
-    stderr, nothing on stdout, no log; returns the line."""
+def connect_while(proc: subprocess.Popen, port: int) -> Client | None:
+    """A client of ``port`` as soon as the server of ``proc`` listens (None if it never did)."""
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            return Client(port)
+        except OSError:
+            time.sleep(0.1)
+    return None
+
+
+def test_bench_soak_live(tmp_path):
+    """`bench soak --live`: the server is up before the soak's offline reference, a client gets
+    the bus, and the live node's report lands in summary.json."""
+    port = free_port()
+    out = tmp_path / "soak"
+    proc = subprocess.Popen([sys.executable, "-m", "bench", "soak", "--hours", "0.002",
+                             "--controller", "kw2", "--interface", "virtual", "--out", str(out),
+                             "--live", f"127.0.0.1:{port}", "--json"], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    client = connect_while(proc, port)
+    stdout, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert client is not None
+    client.close()
+    live = json.loads((out / "summary.json").read_text())["live"]
+    assert live == json.loads(stdout)["live"] and live["frames_sent"] == 0
+    assert client.on("/can/PlantStatus") and client.on("/live/derived")
+
+
+def refused(tmp_path: Path, capsys, *live_argv: str) -> str:
+    """`bench run ... --log X.mcap LIVE_ARGV` (in this process) expecting bad input: exit 2,
+    one line on stderr, nothing on stdout, no log; returns the line."""
     log = tmp_path / "never.mcap"
-    proc = subprocess.run([sys.executable, "-m", "bench", "run", "--interface", "virtual",
-                           "--wind", "step:9", "--controller", "kw2", "--duration", "1",
-                           "--log", str(log), *live_argv], cwd=REPO, capture_output=True,
-                          text=True, timeout=60, check=False)
-    assert proc.returncode == 2, proc.stderr
-    assert proc.stderr.count("\n") == 1 and proc.stdout == "", proc.stderr
+    status = main(["run", "--interface", "virtual", "--wind", "step:9", "--controller", "kw2",
+                   "--duration", "1", "--log", str(log), *live_argv])
+    out, err = capsys.readouterr()
+    assert status == 2, err
+    assert err.count("\n") == 1 and out == "", err
     assert not log.exists()
-    return proc.stderr
+    return err
 
 
 @pytest.mark.parametrize("argv,message", [
@@ -211,16 +229,16 @@ def refused(tmp_path: Path, *live_argv: str) -> str:
     (["--live", "127.0.0.1:99999"], "port must be 1..65535"),
     (["--live", "example.org:8765"], "HOST must be an IP address or localhost"),
 ])
-def test_bad_live_addresses_are_one_line_and_exit_2(tmp_path, argv, message):
-    assert message in refused(tmp_path, *argv)
+def test_bad_live_addresses_are_one_line_and_exit_2(tmp_path, capsys, argv, message):
+    assert message in refused(tmp_path, capsys, *argv)
 
 
-def test_a_port_in_use_is_one_line_and_exit_2(tmp_path):
+def test_a_port_in_use_is_one_line_and_exit_2(tmp_path, capsys):
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        line = refused(tmp_path, "--live", f"127.0.0.1:{port}")
+        line = refused(tmp_path, capsys, "--live", f"127.0.0.1:{port}")
     assert f"--live 127.0.0.1:{port}: cannot listen there: address already in use" in line
 
 
