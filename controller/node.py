@@ -30,6 +30,7 @@ import time
 
 import numpy as np
 
+from controller import estimator, kernels, oracle
 from controller.policies import rbf_policy
 from controller.runtime import ControllerRuntime
 from dbc.auth import KEY_ENV, ControllerAuth
@@ -49,6 +50,7 @@ from dbc.errors import SpecError
 from dbc.node import Node
 from dbc.paramblock import ParamAssembler
 from dbc.ticks import low16
+from plant_emulator.jit import cache_stats
 
 NO_KEY_NOTICE = (f"controller: no parameter key (--key-file or {KEY_ENV}): parameter blocks are "
                  "accepted on CRC-32 alone, unauthenticated")
@@ -209,4 +211,5 @@ class ControllerNode(Node):
                 "param_rejects": dict(self.assembler.rejects),
                 "param_auth": "hmac-sha256-64" if self.assembler.auth is not None else "none",
                 "param_freshness": self.assembler.highest_freshness,
-                "policy": pol.name, "policy_id": pol.policy_id, "param_version": int(pol.version)}
+                "policy": pol.name, "policy_id": pol.policy_id, "param_version": int(pol.version),
+                **cache_stats(kernels, estimator, oracle)}

@@ -50,6 +50,8 @@ from dbc.database import (
 )
 from dbc.node import Node, wait_until
 from dbc.ticks import low16
+from plant_emulator import kernels
+from plant_emulator.jit import cache_stats
 from plant_emulator.kernels import F_CMD_TIMEOUT
 from plant_emulator.params import PlantParams, kw2_gain
 from plant_emulator.plant import Plant
@@ -338,6 +340,7 @@ class PlantNode(Node):
             "latency_ms": self.latencies.summary_ms(),
             "wake_late_ms": self.wake_late.summary_ms(),
             "controller_status": self.controller_status,
+            **cache_stats(kernels),
         }
 
 

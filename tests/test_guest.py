@@ -112,30 +112,8 @@ def guest_image() -> guest.GuestImage:
 def bench_vm(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     """``python -m bench vm ARGS`` from the repository, output captured."""
     full_env = {**os.environ, "PYTHONPATH": str(REPO), **(env or {})}
-    return subprocess.run([sys.executable, "-m", "bench", "vm", *args], cwd=REPO, env=full_env,
-                          capture_output=True, text=True, stdin=subprocess.DEVNULL)
-
-
-@pytest.mark.slow
-def test_guest_runs_the_command_as_root_in_the_repo_and_returns_its_status(
-        guest_image: guest.GuestImage, tmp_path: Path) -> None:
-    stray = REPO / ".cache" / "guest" / "written-in-guest"
-    script = f"""
-        echo "net: $(ls /sys/class/net | tr '\\n' ' ')"
-        echo "modules: $(cut -d' ' -f1 /proc/modules | sort | tr '\\n' ' ')"
-        echo "where: $(id -u) $PWD $(command -v python)"
-        echo kept > "$BENCH_VM_OUT/from-guest"
-        touch {shlex.quote(str(stray))}
-        exit 3
-    """
-    result = bench_vm("--out", str(tmp_path), "--", "sh", "-c", textwrap.dedent(script))
-    assert result.returncode == 3, result.stderr
-    lines = dict(line.split(": ", 1) for line in result.stdout.splitlines())
-    assert lines["net"].split() == ["lo", "vcan0", "vcan1"]  # no network device
-    assert {"can_raw", "can_bcm", "vcan", "vxcan"} <= set(lines["modules"].split())
-    assert lines["where"] == f"0 {REPO} {REPO / '.venv' / 'bin' / 'python'}"
-    assert (tmp_path / "from-guest").read_text() == "kept\n"
-    assert not stray.exists(), "a write outside the output folder reached the host"
+    return subprocess.run([sys.executable, "-m", "bench", "vm", *args], check=False, cwd=REPO,
+                          env=full_env, capture_output=True, text=True, stdin=subprocess.DEVNULL)
 
 
 NUMBA_PROBE = '''
@@ -156,16 +134,37 @@ def main():
 
 
 @pytest.mark.slow
-def test_numba_cache_compiled_on_the_host_loads_in_the_guest(
+def test_guest_runs_the_command_as_root_in_the_repo_with_the_hosts_numba_cache(
         guest_image: guest.GuestImage, tmp_path: Path) -> None:
+    """One boot (each costs the suite about a minute): the guest's devices and modules, root in
+    the repository, writes kept only in the output folder, the command's exit status passed on,
+    and a numba kernel compiled by the host's pre-warm loaded from the cache, not recompiled."""
+    stray = REPO / ".cache" / "guest" / "written-in-guest"
     (tmp_path / "numba_probe.py").write_text(NUMBA_PROBE)
     call = [sys.executable, "-c",
-            f"import sys; sys.path.insert(0, {str(tmp_path)!r}); import numba_probe; "
-            "numba_probe.main()"]
+            (f"import sys; sys.path.insert(0, {str(tmp_path)!r}); import numba_probe; "
+             "numba_probe.main()")]
+    script = f"""
+        echo "net: $(ls /sys/class/net | tr '\\n' ' ')"
+        echo "modules: $(cut -d' ' -f1 /proc/modules | sort | tr '\\n' ' ')"
+        echo "where: $(id -u) $PWD $(command -v python)"
+        echo kept > "$BENCH_VM_OUT/from-guest"
+        touch {shlex.quote(str(stray))}
+        {shlex.join(call)} || exit 1
+        exit 3
+    """
     result = bench_vm("--out", str(tmp_path), "--timeout", "400", "--prewarm", shlex.join(call),
-                      "--", *call, env={"NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")})
-    assert result.returncode == 0, result.stderr
+                      "--", "sh", "-c", textwrap.dedent(script),
+                      env={"NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")})
+    assert result.returncode == 3, result.stderr
     host, inside = (json.loads(line) for line in result.stdout.splitlines() if line[:1] == "{")
+    lines = dict(line.split(": ", 1) for line in result.stdout.splitlines() if ": " in line
+                 and line[:1] != "{")
+    assert lines["net"].split() == ["lo", "vcan0", "vcan1"]  # no network device
+    assert {"can_raw", "can_bcm", "vcan", "vxcan"} <= set(lines["modules"].split())
+    assert lines["where"] == f"0 {REPO} {REPO / '.venv' / 'bin' / 'python'}"
+    assert (tmp_path / "from-guest").read_text() == "kept\n"
+    assert not stray.exists(), "a write outside the output folder reached the host"
     assert (host["hits"], host["misses"]) == (0, 1), "the host pre-warm did not compile"
     assert (inside["hits"], inside["misses"]) == (1, 0), (
         f"the guest recompiled (first call {inside['first_call_s']:.1f} s)")

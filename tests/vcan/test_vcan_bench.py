@@ -507,6 +507,12 @@ def test_three_node_processes_in_lockstep_equal_bench_simulate(
     pids = runs.children
     assert set(pids) == {"plant", "controller", "recorder"}, pids
     assert len(set(pids.values())) == 3 and not {os.getpid(), runs.run_pid} & set(pids.values())
+    # the node processes loaded their numba kernels from the cache the host pre-warmed (bench vm
+    # --prewarm): compiling under TCG would have cost them minutes
+    jit = {n["role"]: (n["jit_cache_hits"], n["jit_cache_misses"]) for n in main["nodes"]
+           if n["role"] in ("plant", "controller")}
+    timing_note(f"numba kernels in the node processes (cache hits, misses): {jit}")
+    assert all(hits > 0 and misses == 0 for hits, misses in jit.values()), jit
 
     assert main["ticks"] == TICKS and main["mode"] == "lockstep"
     assert main["commands_applied"] == main["applied_ticks"] == main["controller_steps"] == TICKS
