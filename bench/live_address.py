@@ -80,9 +80,10 @@ def url(host: str, port: int) -> str:
 def add_live_args(parser: argparse.ArgumentParser) -> None:
     """--live [HOST:PORT] and --live-allow-remote (docs/cli.md)."""
     parser.add_argument("--live", nargs="?", const=DEFAULT_ADDRESS, metavar="HOST:PORT",
-                        help="serve the bus live to Foxglove (WebSocket, foxglove.websocket.v1) on "
-                             f"HOST:PORT (default {DEFAULT_ADDRESS}; loopback only unless "
-                             "--live-allow-remote); docs/live.md")
+                        help="serve the bus live to Foxglove (its WebSocket protocol, which "
+                             "foxglove-sdk names foxglove.sdk.v1) on HOST:PORT (default "
+                             f"{DEFAULT_ADDRESS}; loopback only unless --live-allow-remote); "
+                             "docs/live.md")
     parser.add_argument("--live-allow-remote", action="store_true",
                         help="let --live listen on an address other machines can reach (prints "
                              "a warning)")
