@@ -285,7 +285,6 @@ def live_view(bus: BusConfig, host: str, port: int, rate_hz: float = RATE_HZ,
         server.close()
 
 
-
 @contextmanager
 def announced_live_view(bus: BusConfig, address: tuple[str, int], verb: str) -> Iterator[LiveNode]:
     """:func:`live_view` on ``address`` (host, port), with a notice line on stderr."""
