@@ -79,22 +79,41 @@ def denoise_wind(u_meas: np.ndarray, dt_s: float, noise_sd: float, quantum: floa
 
     The mean (f = 0) is kept. Returns an array like u_meas, clipped at 0.
     """
+    return apply_gain(u_meas, wind_gain(u_meas, dt_s, noise_sd, quantum, method), dt_s)
+
+
+def wind_gain(u_meas: np.ndarray, dt_s: float, noise_sd: float, quantum: float,
+              method: str = "spectral") -> tuple[np.ndarray, np.ndarray] | None:
+    """(frequencies [Hz], zero-phase gain H(f)) that :func:`denoise_wind` applies to the
+    readings u_meas [m/s] every dt_s [s]; None where it applies none (``none``, no noise, or
+    fewer than 16 readings)."""
     from scipy.signal import welch
 
     if method not in SMOOTHING:
         raise SpecError(f"smoothing must be one of {', '.join(SMOOTHING)}, got {method!r}")
     u = np.asarray(u_meas, dtype=float)
     if method == "none" or noise_sd <= 0.0 or u.size < 16:
-        return np.maximum(u, 0.0)
+        return None
     freq, psd = welch(u, fs=1.0 / dt_s, nperseg=min(u.size, WELCH_SEGMENT), detrend="constant")
     n0 = 2.0 * (noise_sd**2 + quantum**2 / 12.0) * dt_s
     gain = np.clip(1.0 - n0 / np.maximum(psd, 1e-300), 0.0, 1.0)
     if method == "spectral":
         gain = np.sqrt(gain)
     gain[0] = 1.0
+    return freq, gain
+
+
+def apply_gain(u: np.ndarray, gain: tuple[np.ndarray, np.ndarray] | None, dt_s: float
+               ) -> np.ndarray:
+    """``u`` [m/s] every dt_s [s] filtered with ``gain`` (from :func:`wind_gain`; None: no
+    filter) by FFT of its even extension, mean kept, clipped at 0."""
+    u = np.asarray(u, dtype=float)
+    if gain is None:
+        return np.maximum(u, 0.0)
+    freq, g = gain
     mean = float(u.mean())
     ext = np.concatenate((u, u[::-1])) - mean
-    spectrum = np.fft.rfft(ext) * np.interp(np.fft.rfftfreq(ext.size, dt_s), freq, gain)
+    spectrum = np.fft.rfft(ext) * np.interp(np.fft.rfftfreq(ext.size, dt_s), freq, g)
     return np.maximum(np.fft.irfft(spectrum, ext.size)[: u.size] + mean, 0.0)
 
 

@@ -9,10 +9,9 @@ filter that reconstructed the windows' wind (learner.logwindows.denoise_wind; th
 once from the logged readings, never re-estimated from the noisier ones, which would narrow its
 band as the noise grows).
 
-:func:`wind_gain` and :func:`apply_gain` are the two halves of denoise_wind (gain from the
-readings' Welch spectrum; the gain applied by FFT to the even extension); their composition is
-denoise_wind to rounding (tests/test_identify.py), so at lam = 0 the perturbed wind is the
-windows' own.
+:func:`learner.logwindows.wind_gain` and :func:`learner.logwindows.apply_gain` are the two
+halves of denoise_wind (gain from the readings' Welch spectrum; the gain applied by FFT to the
+even extension), which is their composition, so at lam = 0 the perturbed wind is the windows' own.
 """
 
 from __future__ import annotations
@@ -20,44 +19,9 @@ from __future__ import annotations
 import numpy as np
 
 from dbc.errors import SpecError
-from learner.logwindows import DT_TICK_S, SMOOTHING, WELCH_SEGMENT, LoggedRun, Window
+from learner.logwindows import DT_TICK_S, LoggedRun, Window, apply_gain, wind_gain
 from plant_emulator.params import PlantParams
 from plant_emulator.wind import FileWind
-
-
-def wind_gain(u_meas: np.ndarray, dt_s: float, noise_sd: float, quantum: float,
-              method: str = "spectral") -> tuple[np.ndarray, np.ndarray] | None:
-    """(frequencies [Hz], zero-phase gain) that learner.logwindows.denoise_wind applies to the
-    readings u_meas [m/s] every dt_s [s]; None where it applies none (``none``, no noise, or
-    fewer than 16 readings)."""
-    from scipy.signal import welch
-
-    if method not in SMOOTHING:
-        raise SpecError(f"smoothing must be one of {', '.join(SMOOTHING)}, got {method!r}")
-    u = np.asarray(u_meas, dtype=float)
-    if method == "none" or noise_sd <= 0.0 or u.size < 16:
-        return None
-    freq, psd = welch(u, fs=1.0 / dt_s, nperseg=min(u.size, WELCH_SEGMENT), detrend="constant")
-    n0 = 2.0 * (noise_sd**2 + quantum**2 / 12.0) * dt_s
-    gain = np.clip(1.0 - n0 / np.maximum(psd, 1e-300), 0.0, 1.0)
-    if method == "spectral":
-        gain = np.sqrt(gain)
-    gain[0] = 1.0
-    return freq, gain
-
-
-def apply_gain(u: np.ndarray, gain: tuple[np.ndarray, np.ndarray] | None, dt_s: float
-               ) -> np.ndarray:
-    """``u`` [m/s] filtered with ``gain`` (from :func:`wind_gain`) as denoise_wind filters,
-    mean kept, clipped at 0."""
-    u = np.asarray(u, dtype=float)
-    if gain is None:
-        return np.maximum(u, 0.0)
-    freq, g = gain
-    mean = float(u.mean())
-    ext = np.concatenate((u, u[::-1])) - mean
-    spectrum = np.fft.rfft(ext) * np.interp(np.fft.rfftfreq(ext.size, dt_s), freq, g)
-    return np.maximum(np.fft.irfft(spectrum, ext.size)[: u.size] + mean, 0.0)
 
 
 def _stretches(present: np.ndarray) -> list[tuple[int, int]]:

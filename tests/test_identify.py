@@ -225,17 +225,12 @@ def test_rotor_kernel_follows_the_plant_and_its_sensitivities_are_exact():
     np.testing.assert_allclose(sens[:, 4], fd, rtol=1e-4, atol=1e-6)
 
 
-def test_wind_filter_halves_rebuild_the_windows_wind(aged):
-    """SIMEX's perturbed winds go through the windows' own filter: with no extra noise they are
-    the windows' winds (learner.windnoise splits learner.logwindows.denoise_wind in two)."""
-    from learner.logwindows import denoise_wind
-    from learner.windnoise import WindPerturber, apply_gain, wind_gain
+def test_wind_perturber_without_extra_noise_gives_the_windows_wind(aged):
+    """SIMEX's perturbed winds go through the windows' own filter (learner.logwindows.wind_gain
+    then apply_gain, which is denoise_wind): with no extra noise they are the windows' winds."""
+    from learner.windnoise import WindPerturber
 
     run, _ = aged
-    for method in ("spectral", "wiener", "none"):
-        u = run.u_w_m_s[:3000]
-        np.testing.assert_allclose(apply_gain(u, wind_gain(u, 0.01, 0.2, 0.01, method), 0.01),
-                                   denoise_wind(u, 0.01, 0.2, 0.01, method), atol=1e-12)
     windows = cut_windows(run, 0, 60.0).windows[:3]
     perturber = WindPerturber([run], windows)
     np.testing.assert_allclose(perturber.winds(), fit_data([run], windows).wind, atol=1e-12)
