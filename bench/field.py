@@ -139,7 +139,7 @@ def default_heldout(winds: list[str]) -> str:
 
 def check_field(cfg: FieldConfig) -> Plan:
     """Every input of a campaign, before anything runs or is written; SpecError (one line) for
-    bad plant knobs, rounds < 1, a round shorter than a window or not whole 10 ms ticks, an
+    bad plant knobs, rounds < 1, a round shorter than a window, a window not of whole ticks, an
     evaluation wind (seed < 1000) for the field, a held-out wind a round runs, bad relearning
     settings, a theta whose versions would not fit the bus, a bad key file or bus."""
     PlantParams.from_knobs(cfg.plant)
@@ -147,9 +147,8 @@ def check_field(cfg: FieldConfig) -> Plan:
         raise SpecError(f"--rounds must be >= 1, got {cfg.rounds}")
     check_duration(cfg.round_s, "--round-minutes")
     check_duration(cfg.heldout_s, "--heldout-duration")
-    for value, what in ((cfg.round_s, "--round-minutes"), (cfg.window_s, "--window")):
-        if abs(value / DT_TICK_S - round(value / DT_TICK_S)) > 1e-6:
-            raise SpecError(f"{what} must be a whole number of 10 ms control ticks")
+    if abs(cfg.window_s / DT_TICK_S - round(cfg.window_s / DT_TICK_S)) > 1e-6:
+        raise SpecError("--window must be a whole number of 10 ms control ticks")
     if cfg.window_s > cfg.round_s:
         raise SpecError(f"--window {cfg.window_s:g} s is longer than a round "
                         f"({cfg.round_s:g} s): no log would have a window")

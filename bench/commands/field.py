@@ -35,7 +35,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--rounds", type=int, default=4, help="rounds (default 4)")
     p.add_argument("--round-minutes", type=positive_minutes, default=15.0, metavar="M",
-                   help="simulated minutes per round (default 15)")
+                   help="simulated minutes per round, rounded to 10 ms (default 15)")
     p.add_argument("--wind", default="dryden:seed=4000", metavar="SPEC",
                    help="the field wind; a Dryden or Kaimal seed advances by one per round; "
                         "seeds >= 1000 (default dryden:seed=4000)")
@@ -117,9 +117,6 @@ def run(args: argparse.Namespace) -> int:
     inputs = [theta_file, *spec_files(args.wind, args.heldout_wind)]
     if plan.key is not None:
         inputs.append(plan.key.path)
-    if plan.key is None:
-        sys.stderr.write("bench field: no key (--key-file or $BENCH_PARAM_KEY_FILE): the "
-                         "pushes go unauthenticated and the controller takes them on CRC alone\n")
 
     def on_round(row: dict) -> None:
         if not args.json:
@@ -128,6 +125,9 @@ def run(args: argparse.Namespace) -> int:
             tqdm.write(round_line(row), file=sys.stdout)
 
     with writing([Output("--out", cfg.out, "dir", writes=_outputs(cfg.rounds))], inputs):
+        if plan.key is None:
+            sys.stderr.write("bench field: no key (--key-file or $BENCH_PARAM_KEY_FILE): the "
+                             "pushes go unauthenticated, taken on CRC alone\n")
         report = run_field(cfg, plan, on_round)
         write_report(cfg.out, report)
     if args.json:
