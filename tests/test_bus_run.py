@@ -254,22 +254,30 @@ def test_controller_holds_and_flags_when_measurements_go_stale(bus):
     assert any(s["Health"] & H_MEAS_STALE and s["Health"] & H_HOLDING for s in fake.statuses)
 
 
-def test_ctrl_c_stops_cleanly_with_partial_metrics():
+def test_ctrl_c_stops_cleanly_with_partial_metrics(tmp_path):
     import signal
     import time
 
+    log = tmp_path / "run.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "bench", "run", "--wind", "step:10",
                              "--controller", "kw2", "--duration", "100", "--mode", "realtime",
-                             "--json", "--interface", "virtual"],
+                             "--json", "--interface", "virtual", "--log", str(log)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    # the controller's no-key notice comes once its node is built, just before the plant starts:
-    # waiting for it (not a fixed sleep) keeps the test right on a loaded machine
-    first = [proc.stderr.readline() for _ in range(2)]
-    assert first[1].startswith("controller: no parameter key"), first
-    time.sleep(3.0)  # a few seconds of realtime ticks
+    # Ctrl-C once the plant ticks: the recorder finishes a chunk every second of frames, so the
+    # log grows past its header only then (a fixed sleep raced imports and numba's first
+    # compile on a fresh clone)
+    deadline, header = time.monotonic() + 300.0, None
+    while time.monotonic() < deadline and proc.poll() is None:
+        size = log.stat().st_size if log.exists() else 0
+        header = size if header is None and size else header
+        if header is not None and size > header:
+            break
+        time.sleep(0.1)
+    assert proc.poll() is None and header is not None, "the run never started recording"
+    time.sleep(1.0)  # a second more of realtime ticks
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, "".join(first) + err
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
     doc = json.loads(out)
     assert doc["interrupted"] is True and 0 < doc["ticks"] < 10000
 
