@@ -44,6 +44,9 @@ import cantools
 import pytest
 
 from bench import guest
+from dbc.auth import load_key
+from dbc.codec import Encoder
+from dbc.paramblock import param_block_frames
 
 REPO = guest.REPO
 DBC = REPO / "dbc" / "vawt.dbc"
@@ -74,7 +77,12 @@ FOREIGN = ([(0x7E5, False, bytes([i] * 8)) for i in range(8)]
 CAN_FRAME = struct.Struct("=IB3x8s")  # struct can_frame
 CAN_EFF_FLAG = 0x8000_0000
 SO_RCVBUFFORCE = 33  # Linux; not in Python's socket module
-PLANT_STATUS, CTRL_COMMAND = 0x130, 0x110
+PLANT_STATUS, CTRL_COMMAND, CTRL_STATUS = 0x130, 0x110, 0x140
+# the vcan1 run (the SIGKILL one) runs rlmcmc with a key file and gets, before the kill, a good
+# push of version SHIPPED + 1, a good one of SHIPPED + 2, then the first one's frames replayed
+# (a recorded push): at these plant status ticks (docs/bus.md, parameter block)
+PUSH_TICKS = (10, 25, 40)
+KILL_CONTROLLER = "rlmcmc"
 RCVLISTS = ("rcvlist_all", "rcvlist_fil", "rcvlist_inv", "rcvlist_sff", "rcvlist_eff")
 RCVLIST_ROW = re.compile(r"^\s*(\S+)\s+([0-9a-fA-F]+)\s+([0-9a-fA-F]+)\s+(\S+)\s+(\S+)\s+(\d+)"
                          r"\s+(\S+)\s*$")
@@ -209,7 +217,8 @@ class KillMonitor(threading.Thread):
         super().__init__(daemon=True)
         self.sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
         self.sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, b"".join(
-            struct.pack("=II", i, 0x7FF | CAN_EFF_FLAG) for i in (CTRL_COMMAND, PLANT_STATUS)))
+            struct.pack("=II", i, 0x7FF | CAN_EFF_FLAG)
+            for i in (CTRL_COMMAND, PLANT_STATUS, CTRL_STATUS)))
         # a slow guest must not drop frames: room for the whole run in the socket's queue
         try:  # beyond net.core.rmem_max (root)
             self.sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, 4 << 20)
@@ -227,6 +236,9 @@ class KillMonitor(threading.Thread):
         self.target: int | None = None
         self.plant_started = threading.Event()
         self.done = threading.Event()
+        self.pushes: list[tuple[int, list[can.Message]]] = []  # (status tick, frames), in order
+        self.pushed_at: list[int] = []  # the status tick at which each push went out
+        self.pushed_index: list[int] = []  # how many frames had been heard by then
 
     def _recv(self) -> tuple[int, bytes] | None:
         try:
@@ -245,6 +257,12 @@ class KillMonitor(threading.Thread):
                     and self.run_pid is not None):
                 tick = int.from_bytes(frame[1][3:7], "little")
                 self.plant_started.set()
+                while self.pushes and tick >= self.pushes[0][0]:
+                    for msg in self.pushes.pop(0)[1]:
+                        self.sock.send(CAN_FRAME.pack(msg.arbitration_id, msg.dlc,
+                                                      bytes(msg.data).ljust(8, b"\0")))
+                    self.pushed_at.append(tick)
+                    self.pushed_index.append(len(self.frames))
                 if self.target is None:
                     self._find_controller(tick)  # once, at the first status: the scan is slow
                 elif tick >= self.kill_tick:
@@ -318,11 +336,13 @@ class Job:
 
 
 def bench_run(name: str, channel: str, out_dir: Path, lockstep_timeout_s: float,
-              log: bool) -> Job:
+              log: bool, controller: str = CONTROLLER, key_file: Path | None = None) -> Job:
     argv = [sys.executable, "-m", "bench", "run", "--interface", "socketcan", "--channel", channel,
             "--nodes", "processes", "--mode", "lockstep", "--wind", WIND, "--controller",
-            CONTROLLER, "--duration", str(DURATION_S), "--seed", str(NOISE_SEED), "--noise", "on",
+            controller, "--duration", str(DURATION_S), "--seed", str(NOISE_SEED), "--noise", "on",
             "--lockstep-timeout", str(lockstep_timeout_s), "--json"]
+    if key_file is not None:
+        argv += ["--key-file", str(key_file)]
     if log:
         argv += ["--log", str(out_dir / f"{name}.mcap")]
     return Job(name, argv, out_dir)
@@ -345,6 +365,8 @@ class Collected:
     killed_pid: int | None = None
     killed_at_tick: int | None = None
     kill_error: str | None = None
+    pushed_at: list[int] = field(default_factory=list)
+    pushed_index: list[int] = field(default_factory=list)
     killed_cmdline: str = ""
     fixture_wall_s: float = 0.0
 
@@ -354,6 +376,23 @@ def _mem_available_mb() -> float | None:
         if line.startswith("MemAvailable:"):
             return int(line.split()[1]) / 1024
     return None
+
+
+def _shipped_theta() -> tuple[list[float], int]:
+    """The shipped rlmcmc theta and its version, read as JSON (controller/thetas.py would import
+    numba into this light test process)."""
+    doc = json.loads(max((REPO / "controller" / "data").glob("theta_S*.json")).read_text())
+    return doc["theta"], int(doc["version"])
+
+
+def _pushes(key) -> list[tuple[int, list[can.Message]]]:
+    """Push A (version v + 1, freshness 1), push B (v + 2, freshness 2), then A's very frames
+    again: a recorded push replayed, which the controller must reject as stale."""
+    theta, version = _shipped_theta()
+    enc = Encoder()
+    first = param_block_frames(enc, version + 1, theta, key=key, freshness=1)
+    second = param_block_frames(enc, version + 2, theta, key=key, freshness=2)
+    return list(zip(PUSH_TICKS, (first, second, first)))
 
 
 @pytest.fixture(scope="module")
@@ -372,6 +411,9 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collected]:
         baseline = receive_lists("vcan0")
         if with_kill:
             monitor = KillMonitor("vcan1", KILL_TICK)
+            key_file = out_dir / "param.key"
+            key_file.write_bytes(os.urandom(32))
+            monitor.pushes = _pushes(load_key(key_file))
             monitor.start()
         jobs["simulate"] = Job("simulate", [
             sys.executable, "-m", "bench", "simulate", "--wind", WIND, "--controller", CONTROLLER,
@@ -379,7 +421,8 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collected]:
             out_dir).start()
         if monitor is not None:
             jobs["kill"] = bench_run("kill", "vcan1", out_dir, KILL_LOCKSTEP_TIMEOUT_S,
-                                     log=False).start()
+                                     log=False, controller=KILL_CONTROLLER,
+                                     key_file=key_file).start()
             monitor.run_pid = jobs["kill"].proc.pid
         main_job = bench_run("main", "vcan0", out_dir, LOCKSTEP_TIMEOUT_S, log=True)
         during: dict[str, list[Entry]] | None = None
@@ -388,16 +431,17 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collected]:
         deadline = t0 + RUN_TIMEOUT_S
         next_scan = 0.0
         while "main" not in jobs or not all(job.poll() for job in jobs.values()):
-            # The vcan0 run starts once the vcan1 run has spawned its plant (its controller is
-            # ready then): the vcan0 run's minutes of imports overlap the vcan1 run's plant
-            # start-up and seconds of ticks, and its own ticks come when less else runs. (A
+            # The vcan0 run starts once the vcan1 run's plant ticks (its node processes have
+            # imported everything by then; bench run starts them all at once, so the mere plant
+            # process says nothing): the vcan0 run's imports overlap the vcan1 run's seconds of
+            # ticks, and the guest's 2 GB and 2 vCPUs never hold eight importing processes. (A
             # recorder that shares the guest's 2 vCPUs with busy processes falls behind the bus:
             # up to 1.2 s in CI, which overflowed the kernel's default ~200-frame socket queue
             # and lost 157 frames; its 8 MiB queue and its drain at close now keep them all.)
             if "main" not in jobs and time.monotonic() >= next_scan:
                 next_scan = time.monotonic() + 1.0
-                if (monitor is None or monitor.plant_started.is_set() or jobs["kill"].poll()
-                        or "plant" in node_processes(jobs["kill"].proc.pid)):
+                if (monitor is None or monitor.plant_started.is_set()
+                        or jobs["kill"].poll()):
                     jobs["main"] = main_job.start()
             if (during is None and "main" in jobs and dump.status_seen.is_set()
                     and not jobs["main"].poll()):
@@ -424,6 +468,8 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collected]:
             collected.kill = jobs["kill"].json()
             collected.killed_pid, collected.killed_at_tick = monitor.killed_pid, monitor.killed_at_tick
             collected.kill_error = monitor.kill_error
+            collected.pushed_at = monitor.pushed_at
+            collected.pushed_index = monitor.pushed_index
             collected.killed_cmdline = monitor.killed_cmdline
             monitor = None
         collected.fixture_wall_s = time.monotonic() - t0
@@ -688,3 +734,27 @@ def test_sigkilled_controller_process_leaves_the_plant_in_its_safe_law(
     assert run["safe_law_ticks"] == TICKS - run["first_safe_tick"]
     assert run["safe_law_entries"] == 1
     assert run["max_current_A"] <= I_MAX_A + 1e-9
+
+
+# ---- 6. authenticated pushes over vcan1: a good one applies, a replayed one does not ----------
+
+def test_a_pushed_theta_runs_and_a_replayed_push_is_rejected_on_socketcan(
+        runs: Collected, timing_note: Callable[[str], None]) -> None:
+    """The SIGKILL run's rlmcmc controller (a node process with a key file) gets two good pushes
+    (versions v + 1, v + 2) and then the first push's frames again; CtrlStatus.ParamVersion, as
+    the controller reports it on the bus, goes v -> v + 1 -> v + 2 and never back to v + 1."""
+    if runs.kill is None:
+        pytest.skip("vcan1 is not up: no second run")
+    _, shipped = _shipped_theta()
+    assert len(runs.pushed_at) == len(PUSH_TICKS), f"pushes sent at {runs.pushed_at}"
+    versions = [int.from_bytes(data[6:8], "little") for can_id, data in runs.kill_frames
+                if can_id == CTRL_STATUS]
+    changes = [v for i, v in enumerate(versions) if i == 0 or v != versions[i - 1]]
+    after_replay = [int.from_bytes(data[6:8], "little")
+                    for can_id, data in runs.kill_frames[runs.pushed_index[-1]:]
+                    if can_id == CTRL_STATUS]
+    timing_note(f"pushes on vcan1 at status ticks {runs.pushed_at} (the third replays the first):"
+                f" CtrlStatus.ParamVersion {changes} over {len(versions)} status frames, "
+                f"{after_replay} after the replay")
+    assert changes == [shipped, shipped + 1, shipped + 2], changes
+    assert after_replay and set(after_replay) == {shipped + 2}, after_replay
