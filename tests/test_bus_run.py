@@ -254,17 +254,36 @@ def test_controller_holds_and_flags_when_measurements_go_stale(bus):
     assert any(s["Health"] & H_MEAS_STALE and s["Health"] & H_HOLDING for s in fake.statuses)
 
 
-def test_ctrl_c_stops_cleanly_with_partial_metrics():
+def test_ctrl_c_stops_cleanly_with_partial_metrics(tmp_path):
     import signal
     import time
 
-    proc = subprocess.Popen([sys.executable, "-m", "bench", "run", "--wind", "step:10",
-                             "--controller", "kw2", "--duration", "100", "--mode", "realtime",
-                             "--json", "--interface", "virtual"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(8.0)  # imports, warm-up, then a few seconds of realtime
+    log = tmp_path / "run.mcap"
+    # SIGINT handled here while the child starts, so exec gives it SIGINT's default: a suite
+    # started in the background by a non-interactive shell has SIGINT ignored (POSIX), and every
+    # `bench run` it starts would inherit that
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "bench", "run", "--wind", "step:10",
+                                 "--controller", "kw2", "--duration", "100", "--mode", "realtime",
+                                 "--json", "--interface", "virtual", "--log", str(log)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    # Ctrl-C once the plant ticks: the recorder finishes a chunk every second of frames, so the
+    # log grows past its header only then (a fixed sleep can fall into imports and numba's first
+    # compile on a fresh clone)
+    deadline, header = time.monotonic() + 300.0, None
+    while time.monotonic() < deadline and proc.poll() is None:
+        size = log.stat().st_size if log.exists() else 0
+        header = size if header is None and size else header
+        if header is not None and size > header:
+            break
+        time.sleep(0.1)
+    assert proc.poll() is None and header is not None, "the run never started recording"
+    time.sleep(1.0)  # a second more of realtime ticks
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     doc = json.loads(out)
     assert doc["interrupted"] is True and 0 < doc["ticks"] < 10000
