@@ -46,6 +46,8 @@ from dbc.mcap_format import (
 logger = logging.getLogger(__name__)
 
 MIB = 1024 * 1024
+# a recorder's SocketCAN receive queue: ~10^4 frames, so a slow recorder is late, not lossy
+RECEIVE_BUFFER_BYTES = 8 * MIB
 _JSON = json.JSONEncoder(separators=(",", ":"), check_circular=False, allow_nan=False).encode
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE,
                 None: CompressionType.NONE, "": CompressionType.NONE}

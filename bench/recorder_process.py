@@ -16,12 +16,11 @@ from typing import Any
 import can
 import cantools
 
-from bench.recorder import MIB, McapRecorder, RecorderListener, RecorderStats
+from bench.recorder import MIB, RECEIVE_BUFFER_BYTES, McapRecorder, RecorderListener, RecorderStats
 from dbc.bus import grow_receive_buffer, refuse_interface
 from dbc.errors import SpecError
 
 logger = logging.getLogger(__name__)
-RECEIVE_BUFFER_BYTES = 8 * MIB  # ~10^4 queued frames on SocketCAN: a slow recorder is late, not lossy
 
 
 def _load_db(db: cantools.database.Database | str | Path) -> cantools.database.Database:

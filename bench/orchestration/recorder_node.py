@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 
-from bench.recorder import McapRecorder, RecorderListener
+from bench.recorder import RECEIVE_BUFFER_BYTES, McapRecorder, RecorderListener
 from dbc.bus import BusConfig
 from dbc.database import database
 from dbc.node import Node
@@ -18,7 +18,7 @@ class RecorderNode(Node):
     """Every raw frame + decoded channels into an MCAP file (rotated parts in ``result()``)."""
 
     role = "recorder"
-    receive_buffer_bytes = 8 * 1024 * 1024  # ~10^4 queued frames: a slow recorder is late, not lossy
+    receive_buffer_bytes = RECEIVE_BUFFER_BYTES
     drain_limit_s = 120.0  # wall time close() may spend on frames queued before it was called
 
     def __init__(self, bus: BusConfig, path: str, metadata: dict):
