@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import subprocess
+import time
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from controller.kernels import KIND_TABLE
+from dbc.mcap_reader import read_decoded
 from controller.policies import Policy
 from plant_emulator.params import PlantParams
 
@@ -29,3 +34,23 @@ def constant_current_policy(i_ref_a: float, i_max_a: float = 10.0) -> Policy:
 @pytest.fixture
 def constant_current():
     return constant_current_policy
+
+
+def wait_for_plant_frames(log: Path, proc: subprocess.Popen, timeout_s: float = 300.0) -> None:
+    """Wait until the (growing) MCAP ``log`` of the bench run ``proc`` holds a PlantMeasA frame,
+    i.e. the plant ticks. The log's size alone does not say so: the recorder finishes a chunk each
+    second of frames, and the controller's status frames fill chunks while the plant still
+    compiles (seconds on a clean clone's cold numba cache)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if log.exists() and read_decoded(log, "PlantMeasA"):
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"no plant frame in {log} after {timeout_s:.0f} s "
+                         f"(run exited: {proc.poll()})")
+
+
+@pytest.fixture
+def plant_ticking():
+    """:func:`wait_for_plant_frames`, as a fixture."""
+    return wait_for_plant_frames

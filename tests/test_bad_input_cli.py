@@ -296,7 +296,7 @@ def test_a_plant_that_fails_on_bad_input_mid_run_is_one_error_line_and_leaves_no
 
 # ---- SIGTERM: as Ctrl-C, exit status 143 -------------------------------------------------------
 
-def test_sigterm_finishes_the_log_and_prints_the_metrics(tmp_path):
+def test_sigterm_finishes_the_log_and_prints_the_metrics(tmp_path, plant_ticking):
     from dbc.mcap_reader import file_status
 
     log = tmp_path / "run.mcap"
@@ -304,15 +304,7 @@ def test_sigterm_finishes_the_log_and_prints_the_metrics(tmp_path):
                              "--controller", "kw2", "--duration", "600", "--log", str(log),
                              "--json", "--interface", "virtual"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    first = None
-    while time.monotonic() < deadline:  # the plant runs once the log grows past its first size
-        size = log.stat().st_size if log.exists() else 0
-        if first is None and size:
-            first = size
-        if first is not None and size > first:
-            break
-        time.sleep(0.1)
+    plant_ticking(log, proc)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 143, err

@@ -254,7 +254,7 @@ def test_controller_holds_and_flags_when_measurements_go_stale(bus):
     assert any(s["Health"] & H_MEAS_STALE and s["Health"] & H_HOLDING for s in fake.statuses)
 
 
-def test_ctrl_c_stops_cleanly_with_partial_metrics(tmp_path):
+def test_ctrl_c_stops_cleanly_with_partial_metrics(tmp_path, plant_ticking):
     import signal
     import time
 
@@ -270,17 +270,7 @@ def test_ctrl_c_stops_cleanly_with_partial_metrics(tmp_path):
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     finally:
         signal.signal(signal.SIGINT, previous)
-    # Ctrl-C once the plant ticks: the recorder finishes a chunk every second of frames, so the
-    # log grows past its header only then (a fixed sleep can fall into imports and numba's first
-    # compile on a fresh clone)
-    deadline, header = time.monotonic() + 300.0, None
-    while time.monotonic() < deadline and proc.poll() is None:
-        size = log.stat().st_size if log.exists() else 0
-        header = size if header is None and size else header
-        if header is not None and size > header:
-            break
-        time.sleep(0.1)
-    assert proc.poll() is None and header is not None, "the run never started recording"
+    plant_ticking(log, proc)  # Ctrl-C once the plant ticks
     time.sleep(1.0)  # a second more of realtime ticks
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
