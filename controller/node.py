@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from controller import estimator, kernels, oracle
+from controller import dp, estimator, kernels
 from controller.policies import rbf_policy
 from controller.runtime import ControllerRuntime
 from dbc.auth import KEY_ENV, ControllerAuth
@@ -212,4 +212,4 @@ class ControllerNode(Node):
                 "param_auth": "hmac-sha256-64" if self.assembler.auth is not None else "none",
                 "param_freshness": self.assembler.highest_freshness,
                 "policy": pol.name, "policy_id": pol.policy_id, "param_version": int(pol.version),
-                **cache_stats(kernels, estimator, oracle)}
+                **cache_stats(kernels, estimator, dp)}
