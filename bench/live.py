@@ -3,7 +3,7 @@
 :func:`live_view` starts foxglove-sdk's WebSocket server (Foxglove's WebSocket protocol v1, which
 the SDK names ``foxglove.sdk.v1``: docs/live.md "Protocol name") and
 a :class:`LiveNode` on the bus, for as long as a bus run lasts (`bench run --live`,
-`bench soak --live`). The node only listens: it sends nothing and installs no kernel filter.
+`bench soak --live`), or all of `bench field --live`'s rounds. The node only listens: it sends nothing and installs no kernel filter.
 
 Channels: ``/can/<MessageName>`` for every DBC message, under the recorder's topics and JSON
 schemas (:mod:`dbc.mcap_format`, docs/bus.md "MCAP logs"), decoded by the same rule, so a live
@@ -64,6 +64,8 @@ def derived_schema() -> dict[str, Any]:
         return {"type": "number", "description": description}
 
     props = {
+        "run": {"type": "integer", "minimum": 1,
+                "description": "bus run of the sample, from 1 (bench field: one per round)"},
         "tick": {"type": "integer", "minimum": 0, "description": "control tick of the sample"},
         "t_s": number("simulated time, tick * 10 ms [s]"),
         "U_w": number("measured wind speed [m/s]"),
@@ -73,9 +75,10 @@ def derived_schema() -> dict[str, Any]:
         "lambda_star": number("optimal tip-speed ratio of the nominal model [-]"),
         "P_star_W": number("ideal power rho C_p* r_r l_b U_w^3 [W]"),
         "P_elec_W": number("measured load power V_L I_L [W]"),
-        "E_star_J": number("integral of P_star_W over the samples so far [J]"),
-        "E_elec_J": number("integral of P_elec_W over the samples so far [J]"),
-        "efficiency_elec": number("E_elec_J / E_star_J so far (0 before any wind) [-]"),
+        "E_star_J": number("integral of P_star_W over this run's samples so far [J]"),
+        "E_elec_J": number("integral of P_elec_W over this run's samples so far [J]"),
+        "efficiency_elec": number("E_elec_J / E_star_J of this run so far (0 before any wind) "
+                                  "[-]"),
     }
     return {"title": DERIVED_SCHEMA_NAME, "type": "object", "properties": props,
             "required": list(props), "additionalProperties": False,
@@ -146,6 +149,7 @@ class LiveNode(Node):
         self.status_tick: int | None = None
         self._last: tuple[int, float, float] | None = None  # tick, P*, P_elec of the last sample
         self.e_star_j = self.e_elec_j = 0.0
+        self.run_index = 1  # bus runs seen: the tick going back means the next run began
         self.published = 0
         self.rounds = 0
         self.max_round_ms = 0.0
@@ -232,6 +236,10 @@ class LiveNode(Node):
                 else int(at_or_after(self.status_tick - 1, tick16)))
         u, w = a["U_w"], a["Omega_r"]
         p_star, p_elec = self.p_star_coeff * u**3, b["V_L"] * b["I_L"]
+        if self._last is not None and tick < self._last[0]:
+            # the tick went back: the next run on this bus began (bench field's next round)
+            self._last, self.e_star_j, self.e_elec_j = None, 0.0, 0.0
+            self.run_index += 1
         if self._last is not None and tick > self._last[0]:
             dt = (tick - self._last[0]) * self.dt_s
             self.e_star_j += 0.5 * (p_star + self._last[1]) * dt
@@ -239,7 +247,7 @@ class LiveNode(Node):
         if self._last is None or tick > self._last[0]:
             self._last = (tick, p_star, p_elec)
         sample = {
-            "tick": tick, "t_s": tick * self.dt_s, "U_w": u, "omega_r": w,
+            "run": self.run_index, "tick": tick, "t_s": tick * self.dt_s, "U_w": u, "omega_r": w,
             "omega_star": LAMBDA_STAR * u / self.r_r_m,
             "lambda": w * self.r_r_m / max(u, self.u_floor_m_s), "lambda_star": LAMBDA_STAR,
             "P_star_W": p_star, "P_elec_W": p_elec, "E_star_J": self.e_star_j,
@@ -251,7 +259,7 @@ class LiveNode(Node):
             self.published += 1
 
     def result(self) -> dict:
-        return {"port": self.server.port, "rate_hz": 1.0 / self.period_s,
+        return {"port": self.server.port, "rate_hz": 1.0 / self.period_s, "runs": self.run_index,
                 "messages_published": self.published, "rounds": self.rounds,
                 "max_round_ms": round(self.max_round_ms, 3), "cpu_s": round(self.cpu_s, 3),
                 "decode_failures": self.decode_failures,

@@ -1,8 +1,8 @@
 """`bench field` (docs/cli.md "bench field", bench/field.py): one short seeded campaign on the
 virtual bus, 2 rounds of 15 simulated seconds on a rotor aged to tsr_scale 1.15, relearning with
 the smallest budget (50 iterations, one chain, 10 s windows) and a 20 s held-out wind, with a key:
-its report files, its held-out numbers against the offline simulator, the pushes by version; and
-bad input."""
+its report files, its held-out numbers against the offline simulator, the pushes by version, the
+live view of every round (--live, a Foxglove client connected throughout); and bad input."""
 
 from __future__ import annotations
 
@@ -11,6 +11,8 @@ import json
 import math
 import os
 import struct
+import threading
+import time
 from contextlib import redirect_stdout
 from pathlib import Path
 
@@ -22,6 +24,7 @@ from controller.thetas import load_theta, shipped_theta_path
 from dbc.mcap_reader import read_decoded
 from learner.simulator import Scenario
 from plant_emulator.params import PlantParams
+from tests.test_live import Client, free_port
 
 PLANT = "tsr_scale=1.15"
 ROUNDS = 2
@@ -48,12 +51,28 @@ def campaign(tmp_path_factory) -> dict:
     key_file = tmp / "param.key"
     key_file.write_bytes(os.urandom(32))
     out = tmp / "out"
+    port, clients = free_port(), []
+
+    def connect() -> None:  # as soon as the live server listens
+        deadline = time.monotonic() + 60
+        while not clients and time.monotonic() < deadline:
+            try:
+                clients.append(Client(port))
+            except OSError:
+                time.sleep(0.05)
+
+    connecting = threading.Thread(target=connect, daemon=True)
+    connecting.start()
     stdout = io.StringIO()
     with redirect_stdout(stdout):
         status = main(["field", "--plant", PLANT, "--out", str(out), "--key-file", str(key_file),
-                       *SHORT, "--json"])
+                       *SHORT, "--live", f"127.0.0.1:{port}", "--json"])
     assert status == 0
-    return {"report": json.loads(stdout.getvalue()), "out": out, "key_file": key_file}
+    connecting.join()
+    for client in clients:
+        client.close()
+    return {"report": json.loads(stdout.getvalue()), "out": out, "key_file": key_file,
+            "live": clients[0] if clients else None}
 
 
 def test_the_report_files_hold_one_row_per_round_with_the_four_energies(campaign):
@@ -129,6 +148,25 @@ def test_the_theta_pushed_in_round_k_is_the_one_the_controller_runs_in_round_k_p
             assert push["ran_in"].startswith("final")
     freshness = [r["push"]["freshness"] for r in rows]
     assert freshness == sorted(set(freshness))
+
+
+def test_the_live_view_shows_every_round_with_energies_of_its_own(campaign):
+    """One server for the whole campaign: the client sees the derived samples of the rounds'
+    runs and of the final push run (run 1..ROUNDS + 1); each run's energies start again."""
+    client, live = campaign["live"], campaign["report"]["live"]
+    assert client is not None and live["runs"] == ROUNDS + 1 and live["frames_sent"] == 0
+    derived = [m for _, m in client.on("/live/derived")]
+    runs = [m["run"] for m in derived]
+    assert runs == sorted(runs) and set(runs) == set(range(1, ROUNDS + 2))
+    for run in range(1, ROUNDS + 2):  # each run's first sample starts its integrals at 0 J
+        samples = [m for m in derived if m["run"] == run]
+        ticks = [m["tick"] for m in samples]
+        assert ticks == sorted(ticks) and len(set(ticks)) == len(ticks), run
+        assert samples[0]["E_elec_J"] == samples[0]["E_star_J"] == 0.0, run
+        # (not E_elec_J: this short relearning's theta may draw ~0 W, read with sensor noise)
+        assert samples[-1]["E_star_J"] > 0, run
+    assert max(m["tick"] for m in derived if m["run"] == 1) <= round(0.25 * 60 / 0.01)
+    assert client.on("/can/PlantStatus") and client.on("/can/CtrlStatus")
 
 
 @pytest.mark.parametrize("args, words", [

@@ -24,7 +24,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from bench.cli import main
-from bench.live import live_view
+from bench.live import LiveServer, live_view
 from bench.live_address import DEFAULT_ADDRESS, check_address
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
@@ -50,12 +50,10 @@ def free_port() -> int:
 class Client:
     """A foxglove.websocket.v1 client in a thread: subscribes to every advertised channel and
     keeps each messageData as (topic, log_time_ns, decoded JSON). ``stalled``: subscribes, then
-    never reads again (a receive queue of 4 KiB, so the server's sends back up at once)."""
+    never reads again until :meth:`read` is called."""
 
     def __init__(self, port: int, stalled: bool = False):
         sock = socket.create_connection(("127.0.0.1", port), timeout=10)
-        if stalled:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
         self.ws = connect(f"ws://127.0.0.1:{port}", sock=sock, subprotocols=[SUBPROTOCOL],
                           open_timeout=10, max_size=None, max_queue=1 if stalled else 16,
                           ping_interval=None, legacy=True)
@@ -155,8 +153,30 @@ def test_a_late_client_gets_the_schemas_and_the_values_of_the_mcap_log(bus, tmp_
     report = live.report()
     assert report["frames_sent"] == 0 and report["frames_received"] >= result["frames_sent"]
     assert report["max_round_ms"] < 250  # never waited on the stalled client
-    assert len(stalled.messages) < len(early.messages) / 2  # it was dropped, not waited for
     assert result["interrupted"] is False
+
+
+def test_a_stalled_client_loses_messages_and_never_blocks_the_publisher():
+    """20 MB published to a client that subscribed and never reads: every log() returns (a
+    publisher that waited for the client would hang here until pytest-timeout) and the client
+    gets less than half, the rest dropped. Loopback's socket buffers hold megabytes, more than a
+    short bench run sends (so the run's own stalled client may lose nothing); this volume is
+    more than they hold."""
+    server = LiveServer("127.0.0.1", free_port(), backlog=64)
+    channel, n = server.derived, 5000
+    try:
+        stalled = Client(server.port, stalled=True)
+        deadline = time.monotonic() + 10
+        while not channel.has_sinks() and time.monotonic() < deadline:  # its subscribe
+            time.sleep(0.01)
+        assert channel.has_sinks()
+        payload = json.dumps({"pad": "x" * 4000}).encode()
+        for i in range(n):
+            channel.log(payload, log_time=i)
+    finally:
+        server.close()
+    stalled.read(timeout=1.0)
+    assert 0 < len(stalled.messages) < n / 2
 
 
 def test_bench_run_live_from_the_command_line(tmp_path):

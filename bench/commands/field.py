@@ -4,13 +4,15 @@
                 [--wind dryden:seed=4000] [--theta IN.json|rlmcmc] [--heldout-wind SPEC]
                 [--heldout-duration 600] [--seed 1] [--key-file KEY] [--window 150]
                 [--iterations 300] [--chains 2] [--max-windows N] [--interface NAME --channel CH]
-                [--lockstep-timeout 1] [--processes N] [--no-progress] [--json]
+                [--lockstep-timeout 1] [--processes N] [--live [HOST:PORT]] [--no-progress]
+                [--json]
 
 Each round runs the bus in lockstep on the aged plant with the controller's theta, logging to
 DIR/round-K.mcap; identifies the twin and relearns from every log so far (as `bench relearn`
 does); scores the new theta, the nominal kw2, kw2 on the twin and the aged plant's oracle on a
 held-out wind offline; and pushes the new theta to the controller over CAN (authenticated with a
 key file) at the start of the next round's run. Writes report.md, report.json and field.png.
+--live serves every round's bus to Foxglove (docs/live.md).
 Decisions: bench/field.py.
 """
 
@@ -20,6 +22,7 @@ import argparse
 
 from bench.commands.common import Output, positive_int, positive_number, seed_number, writing
 from bench.commands.push import add_key_file_arg
+from bench.live_address import add_live_args, listen_address
 
 positive_minutes = positive_number("simulated minutes")
 positive_seconds = positive_number("s")
@@ -62,6 +65,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--channel", metavar="CH", help="python-can channel")
     p.add_argument("--lockstep-timeout", type=positive_seconds, default=1.0, metavar="S",
                    help="wall seconds the plant waits for a tick's command (default 1)")
+    add_live_args(p)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true", help="print report.json's object on stdout")
     p.set_defaults(func=run)
@@ -77,10 +81,12 @@ def _command(args: argparse.Namespace) -> str:
              "--heldout-duration", f"{args.heldout_duration:g}", "--seed", str(args.seed),
              "--window", f"{args.window:g}", "--iterations", str(args.iterations),
              "--chains", str(args.chains), "--lockstep-timeout", f"{args.lockstep_timeout:g}"]
-    for name in ("heldout_wind", "max_windows", "interface", "channel", "processes"):
+    for name in ("heldout_wind", "max_windows", "interface", "channel", "processes", "live"):
         value = getattr(args, name)
         if value is not None:
             parts += [f"--{name.replace('_', '-')}", str(value)]
+    if args.live_allow_remote:
+        parts.append("--live-allow-remote")
     return shlex.join(parts)
 
 
@@ -97,6 +103,7 @@ def _outputs(rounds: int) -> tuple[str, ...]:
 def run(args: argparse.Namespace) -> int:
     import json
     import sys
+    from contextlib import nullcontext
     from pathlib import Path
 
     from bench.commands.common import spec_files
@@ -104,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
     from bench.field_report import energy_table, round_line, twin_table, write_report
     from controller.thetas import shipped_theta_path
 
+    live = (None if args.live is None  # a bad address or a port in use: one line, exit 2
+            else listen_address(args.live, args.live_allow_remote, "field"))
     cfg = FieldConfig(
         out=Path(args.out), plant=args.plant, rounds=args.rounds,
         round_s=round(args.round_minutes * 60.0, 2), wind=args.wind, theta=args.theta,
@@ -128,7 +137,13 @@ def run(args: argparse.Namespace) -> int:
         if plan.key is None:
             sys.stderr.write("bench field: no key (--key-file or $BENCH_PARAM_KEY_FILE): the "
                              "pushes go unauthenticated, taken on CRC alone\n")
-        report = run_field(cfg, plan, on_round)
+        if live is not None:  # one server and listener node for every round (docs/live.md)
+            from bench.live import announced_live_view
+        with nullcontext() if live is None else announced_live_view(plan.bus, live,
+                                                                     "field") as viewer:
+            report = run_field(cfg, plan, on_round)
+        if viewer is not None:
+            report["live"] = viewer.report()
         write_report(cfg.out, report)
     if args.json:
         sys.stdout.write(json.dumps(report, default=float) + "\n")
