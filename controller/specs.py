@@ -71,4 +71,24 @@ def parse_controller(spec: str) -> ControllerSpec:
     if spec.startswith(KW2_TWIN) and len(spec) > len(KW2_TWIN):
         twin_file_plant(spec[len(KW2_TWIN):])
         return ControllerSpec(spec)
+    if spec.startswith(C_PREFIX):
+        c_inner_spec(spec)
+        raise SpecError(f"controller '{spec}' is the C node and needs a kernel CAN bus: it runs "
+                        "only as its own process on SocketCAN (bench run --interface socketcan; "
+                        "docs/c-controller.md)")
     raise SpecError(f"unknown controller '{spec}' ({KNOWN})")
+
+
+C_PREFIX = "c:"  # the C controller node (docs/c-controller.md)
+
+
+def c_inner_spec(spec: str) -> ControllerSpec:
+    """The policy of a C node spec ``c:kw2 | c:rlmcmc | c:rbf:PATH.json``, checked (theta files
+    are read here). The C node runs only as its own process on SocketCAN (controller/c/child.py),
+    so :func:`parse_controller` refuses these specs once checked."""
+    inner = spec.strip()[len(C_PREFIX):]
+    if not spec.strip().startswith(C_PREFIX) or not (
+            inner in ("kw2", "rlmcmc") or inner.startswith("rbf:")):
+        raise SpecError(f"unknown controller '{spec}' (the C node: c:kw2, c:rlmcmc, "
+                        "c:rbf:PATH.json)")
+    return parse_controller(inner)

@@ -1,13 +1,15 @@
 """Plant, controller and recorder as separate OS processes (SocketCAN or a real adapter).
 
 Each node process speaks the pipe protocol of bench/orchestration/protocol.py; the fault injector
-and the tick watcher run as threads of this process.
+and the tick watcher run as threads of this process. A ``c:`` controller spec starts the C node
+(controller/c/child.py, docs/c-controller.md) as the controller process.
 """
 
 from __future__ import annotations
 
 import os
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -20,6 +22,7 @@ from dbc.bus import BusConfig
 from dbc.errors import SpecError
 
 REPO = Path(__file__).resolve().parents[2]
+C_NODE_COMMAND = [sys.executable, "-m", "controller.c.child"]  # the controller of a c: spec
 
 
 class ProcessSupervisor:
@@ -43,7 +46,8 @@ class ProcessSupervisor:
         env = dict(os.environ)
         paths = [str(REPO)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])
         env["PYTHONPATH"] = os.pathsep.join(paths)
-        proc = subprocess.Popen(child_command(role),
+        c_node = role == "controller" and self.spec.controller.startswith("c:")
+        proc = subprocess.Popen(C_NODE_COMMAND if c_node else child_command(role),
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env,
                                 start_new_session=True)
         self.procs.append((role, proc))

@@ -1,0 +1,151 @@
+"""Build the C controller node with gcc at first use (docs/c-controller.md); nothing to run by hand.
+
+The build generates two headers and compiles the sources of controller/c/ against them:
+
+* ``gen/vawt.h``, ``gen/vawt.c``: ``cantools generate_c_source`` of
+  dbc/vawt.dbc, the codec (pack, unpack, decode, range checks) of every frame (the harness
+  also packs the plant's); never edited, never committed;
+* ``gen/vawt_calib.h``: ``python -m controller.c.calib``, the Python controller's numbers.
+
+Every build lives in a folder named for a hash of its inputs (the C sources, the DBC, the Python
+modules the calibration comes from, the cantools and gcc versions, the flags), under
+``.cache/cnode/`` of the repository, so a stale build is never used and a finished one is reused
+(also by the qemu guest, which sees the host's files). Builds are made in a temporary folder and
+renamed into place, so two processes building at once do not clash.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import cantools
+
+from dbc.database import DBC_PATH
+
+SRC = Path(__file__).resolve().parent
+ROOT = SRC.parents[1]
+CACHE = ROOT / ".cache" / "cnode"
+# the core (portable C99, no heap), then the POSIX host support
+CORE = ("vawt_ctl.c", "vawt_e2e.c", "vawt_sha256.c", "vawt_param.c", "vawt_node.c")
+HOST = ("vawt_host.c",)
+PROGRAMS = {"node": "main_socketcan.c", "harness": "harness.c"}
+# the Python modules the calibration header is written from
+CALIB_INPUTS = ("controller/estimator.py", "controller/policies.py", "controller/node.py",
+                "plant_emulator/params.py", "dbc/codec.py", "dbc/paramblock.py", "dbc/auth.py",
+                "dbc/database.py")
+WARNINGS = ("-Wall", "-Wextra", "-Werror", "-pedantic")
+# -ffp-contract=off: no fused multiply-adds, so the arithmetic is the Python controller's
+CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fstack-usage", *WARNINGS)
+SANITIZE = ("-std=c99", "-O1", "-g", "-fno-omit-frame-pointer", "-ffp-contract=off",
+            "-fsanitize=address,undefined", "-fno-sanitize-recover=all", *WARNINGS)
+
+
+@dataclass(frozen=True)
+class Build:
+    """One finished build: its folder, programs and object files."""
+
+    folder: Path
+
+    @property
+    def node(self) -> Path:
+        return self.folder / "node"
+
+    @property
+    def harness(self) -> Path:
+        return self.folder / "harness"
+
+    @property
+    def objects(self) -> list[Path]:
+        return sorted(self.folder.glob("*.o"))
+
+    @property
+    def codec(self) -> list[Path]:
+        """The generated codec, gen/vawt.h and gen/vawt.c."""
+        return [self.folder / "gen" / "vawt.h", self.folder / "gen" / "vawt.c"]
+
+
+def codec_command(out_dir: Path) -> list[str]:
+    """The cantools command that generates the codec into ``out_dir``."""
+    return [sys.executable, "-m", "cantools", "generate_c_source",
+            "-o", str(out_dir), str(DBC_PATH)]
+
+
+def _gcc_version() -> str:
+    return subprocess.run(["gcc", "--version"], capture_output=True, text=True,
+                          check=True).stdout.splitlines()[0]
+
+
+def input_hash(flags: tuple[str, ...]) -> str:
+    """A hash of everything a build depends on."""
+    h = hashlib.sha256()
+    files = sorted(SRC.glob("*.[ch]")) + [SRC / "calib.py", SRC / "build.py", DBC_PATH]
+    files += [ROOT / rel for rel in CALIB_INPUTS]
+    for path in files:
+        h.update(path.name.encode() + b"\0" + path.read_bytes())
+    h.update(f"{cantools.__version__}\0{_gcc_version()}\0{' '.join(flags)}".encode())
+    return h.hexdigest()[:16]
+
+
+def _run(argv: list[str], cwd: Path) -> None:
+    done = subprocess.run(argv, cwd=cwd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"C node build failed: {' '.join(argv)}\n{done.stdout}{done.stderr}")
+
+
+def _compile(folder: Path, flags: tuple[str, ...]) -> None:
+    gen = folder / "gen"
+    gen.mkdir()
+    _run(codec_command(gen), folder)
+    env_path = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
+    done = subprocess.run([sys.executable, "-m", "controller.c.calib", str(gen / "vawt_calib.h")],
+                          cwd=ROOT, capture_output=True, text=True,
+                          env=dict(os.environ, PYTHONPATH=env_path))
+    if done.returncode != 0:
+        raise RuntimeError(f"C node calibration failed:\n{done.stderr}")
+    sources = [gen / "vawt.c"] + [SRC / name for name in CORE + HOST + tuple(PROGRAMS.values())]
+    for source in sources:
+        _run(["gcc", *flags, "-I", str(SRC), "-I", str(gen), "-c", str(source),
+              "-o", f"{source.stem}.o"], folder)
+    common = ["vawt.o"] + [f"{Path(n).stem}.o" for n in CORE + HOST]
+    for program, main in PROGRAMS.items():
+        _run(["gcc", *flags, "-o", program, f"{Path(main).stem}.o", *common, "-lm"], folder)
+
+
+@lru_cache(maxsize=2)
+def ensure_built(sanitize: bool = False) -> Build:
+    """The build for these sources (made now if there is none): plain, or with
+    AddressSanitizer and UndefinedBehaviorSanitizer."""
+    flags = SANITIZE if sanitize else CFLAGS
+    folder = CACHE / f"{'san' if sanitize else 'opt'}-{input_hash(flags)}"
+    if (folder / "harness").exists():
+        return Build(folder)
+    CACHE.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=CACHE))
+    try:
+        _compile(tmp, flags)
+        try:
+            tmp.rename(folder)
+        except OSError:  # another process finished the same build first
+            if not (folder / "harness").exists():
+                raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return Build(folder)
+
+
+def main() -> int:
+    """``python -m controller.c.build``: build (if needed) and print the build folder."""
+    print(ensure_built().folder)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
