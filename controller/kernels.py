@@ -13,7 +13,9 @@ import math
 import numpy as np
 from numba import njit
 
-KIND_KW2, KIND_MPPT, KIND_RBF, KIND_RBF_RICH, KIND_TABLE = range(5)
+from controller.mpc_kernel import mpc_step
+
+KIND_KW2, KIND_MPPT, KIND_RBF, KIND_RBF_RICH, KIND_TABLE, KIND_MPC = range(6)
 
 # kw2: prm = [i_max, K, b_fr, K_t]
 # mppt: prm = [i_max, dI, ticks_per_period, omega_cut_in]; st = [i_ref, dir, p_sum, n, p_prev, has_prev]
@@ -26,6 +28,7 @@ RBF_M0 = RBF_SIG0 + 6
 RBF_W0 = RBF_M0 + 30
 # table: prm = [i_max, n_ticks, omega_min, d_omega, n_omega, table (n_ticks x n_omega)]
 TAB_T0 = 5
+# mpc: prm and st as controller/mpc_kernel.py lays them out
 
 
 @njit(cache=True, inline="always")
@@ -116,6 +119,8 @@ def policy_step(kind: int, prm: np.ndarray, st: np.ndarray, tick: int, z: np.nda
         out = rbf_output(prm, est, False)
     elif kind == KIND_RBF_RICH:
         out = rbf_output(prm, est, True)
+    elif kind == KIND_MPC:
+        out = mpc_step(prm, st, tick, z, est)
     else:
         out = _table(prm, tick, z[1])
     return _clip(out, prm[0])

@@ -1,6 +1,6 @@
 """Controller specs of the command line (docs/cli.md): kw2 | kw2:twin=TWIN.json | mppt1 | mppt2 |
-oracle | rlmcmc | rbf:PATH.json. The oracle needs the whole wind in advance, so a spec resolves to a
-:class:`ControllerSpec` whose ``bind`` builds the policy for one run."""
+oracle | mpc[:KEY=V,...] | rlmcmc | rbf:PATH.json. The oracle needs the whole wind in advance, so
+a spec resolves to a :class:`ControllerSpec` whose ``bind`` builds the policy for one run."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.mpc import mpc_policy, parse_mpc
 from controller.oracle import oracle_policy
 from controller.policies import Policy, kw2_policy, mppt_policy, rbf_policy
 from controller.thetas import load_theta, shipped_theta_path
@@ -17,7 +18,7 @@ from dbc.errors import SpecError
 from plant_emulator.params import PlantParams
 
 KW2_TWIN = "kw2:twin="
-KNOWN = "kw2, kw2:twin=TWIN.json, mppt1, mppt2, oracle, rlmcmc, rbf:PATH.json"
+KNOWN = "kw2, kw2:twin=TWIN.json, mppt1, mppt2, oracle, mpc[:KEY=V,...], rlmcmc, rbf:PATH.json"
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,8 @@ class ControllerSpec:
             if wind is None:
                 raise SpecError("controller 'oracle' needs the whole wind in advance")
             return oracle_policy(wind, plant)
+        if name == "mpc":
+            return mpc_policy(parse_mpc(self.spec), plant)
         path = shipped_theta_path() if name == "rlmcmc" else Path(self.spec[4:])
         theta, doc = load_theta(path)
         return rbf_policy(theta, plant, version=int(doc.get("version", 0)),
@@ -61,6 +64,9 @@ def parse_controller(spec: str) -> ControllerSpec:
     """Check a controller spec of cli.md; theta files are read (and checked) here already."""
     spec = spec.strip()
     if spec in ("kw2", "mppt1", "mppt2", "oracle"):
+        return ControllerSpec(spec)
+    if spec == "mpc" or spec.startswith("mpc:"):
+        parse_mpc(spec)
         return ControllerSpec(spec)
     if spec == "rlmcmc":
         load_theta(shipped_theta_path())
