@@ -75,12 +75,12 @@ def parse_mpc(spec: str) -> MpcSettings:
                             f"{', '.join(types)}, as key=value)")
         if key in kw:
             raise SpecError(f"controller 'mpc': option '{key}' given twice")
+        whole = types[key] == "int"  # the annotations are strings (postponed evaluation)
         try:
-            kw[key] = int(value) if types[key] in (int, "int") else float(value)
+            kw[key] = int(value) if whole else float(value)
         except ValueError:
             raise SpecError(f"controller 'mpc': {key}={value} is not a "
-                            f"{'whole number' if types[key] in (int, 'int') else 'number'}"
-                            ) from None
+                            f"{'whole number' if whole else 'number'}") from None
     settings = MpcSettings(**kw)
     n_stages = _n_stages(settings, PlantParams())
     if n_stages > MAX_STAGES:
