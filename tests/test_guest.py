@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import shlex
 import subprocess
@@ -109,65 +108,39 @@ def guest_image() -> guest.GuestImage:
         pytest.skip(f"no qemu guest here: {exc}")
 
 
-def bench_vm(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+def bench_vm(*args: str) -> subprocess.CompletedProcess[str]:
     """``python -m bench vm ARGS`` from the repository, output captured."""
-    full_env = {**os.environ, "PYTHONPATH": str(REPO), **(env or {})}
+    full_env = {**os.environ, "PYTHONPATH": str(REPO)}
     return subprocess.run([sys.executable, "-m", "bench", "vm", *args], check=False, cwd=REPO,
                           env=full_env, capture_output=True, text=True, stdin=subprocess.DEVNULL)
 
 
-NUMBA_PROBE = '''
-import json, time
-from numba import njit
-
-@njit(cache=True)
-def probe(x):
-    return 2.0 * x + 1.0
-
-def main():
-    start = time.perf_counter()
-    assert probe(1.5) == 4.0
-    print(json.dumps({"first_call_s": time.perf_counter() - start,
-                      "hits": sum(probe.stats.cache_hits.values()),
-                      "misses": sum(probe.stats.cache_misses.values())}))
-'''
-
-
 @pytest.mark.slow
-def test_guest_runs_the_command_as_root_in_the_repo_with_the_hosts_numba_cache(
+def test_guest_runs_the_command_as_root_in_the_repo_and_keeps_only_its_output(
         guest_image: guest.GuestImage, tmp_path: Path) -> None:
-    """One boot (each costs the suite about a minute): the guest's devices and modules, root in
-    the repository, writes kept only in the output folder, the command's exit status passed on,
-    and a numba kernel compiled by the host's pre-warm loaded from the cache, not recompiled."""
+    """One boot: the guest's devices and modules, root in the repository with the venv first on
+    PATH, writes kept only in the output folder, the command's exit status passed on. (That the
+    guest loads the kernels the host's pre-warm compiled is checked by the vcan suite on the
+    real node processes: their reports' jit_cache_misses are 0, tests/vcan/test_vcan_bench.py.
+    A Python command here would add its imports under TCG, about a minute, to the host suite.)"""
     stray = REPO / ".cache" / "guest" / "written-in-guest"
-    (tmp_path / "numba_probe.py").write_text(NUMBA_PROBE)
-    call = [sys.executable, "-c",
-            (f"import sys; sys.path.insert(0, {str(tmp_path)!r}); import numba_probe; "
-             "numba_probe.main()")]
     script = f"""
         echo "net: $(ls /sys/class/net | tr '\\n' ' ')"
         echo "modules: $(cut -d' ' -f1 /proc/modules | sort | tr '\\n' ' ')"
         echo "where: $(id -u) $PWD $(command -v python)"
         echo kept > "$BENCH_VM_OUT/from-guest"
         touch {shlex.quote(str(stray))}
-        {shlex.join(call)} || exit 1
         exit 3
     """
-    result = bench_vm("--out", str(tmp_path), "--timeout", "400", "--prewarm", shlex.join(call),
-                      "--", "sh", "-c", textwrap.dedent(script),
-                      env={"NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")})
+    result = bench_vm("--out", str(tmp_path), "--timeout", "400", "--",
+                      "sh", "-c", textwrap.dedent(script))
     assert result.returncode == 3, result.stderr
-    host, inside = (json.loads(line) for line in result.stdout.splitlines() if line[:1] == "{")
-    lines = dict(line.split(": ", 1) for line in result.stdout.splitlines() if ": " in line
-                 and line[:1] != "{")
+    lines = dict(line.split(": ", 1) for line in result.stdout.splitlines() if ": " in line)
     assert lines["net"].split() == ["lo", "vcan0", "vcan1"]  # no network device
     assert {"can_raw", "can_bcm", "vcan", "vxcan"} <= set(lines["modules"].split())
     assert lines["where"] == f"0 {REPO} {REPO / '.venv' / 'bin' / 'python'}"
     assert (tmp_path / "from-guest").read_text() == "kept\n"
     assert not stray.exists(), "a write outside the output folder reached the host"
-    assert (host["hits"], host["misses"]) == (0, 1), "the host pre-warm did not compile"
-    assert (inside["hits"], inside["misses"]) == (1, 0), (
-        f"the guest recompiled (first call {inside['first_call_s']:.1f} s)")
 
 
 @pytest.mark.slow
