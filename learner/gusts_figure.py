@@ -33,7 +33,8 @@ def plot_classes(path: Path, result: dict) -> None:
     ax.set_ylim(min(0.99, lo - 0.002), hi + 0.005)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8, ncol=len(names) + 1)
-    ax.set_title(f"Held-out winds, {result['duration_s']:g} s, sensor noise on; mpc = {result['mpc']}")
+    ax.set_title(f"Held-out winds, {result['duration_s']:g} s, sensor noise on; "
+                 f"mpc = {result['mpc']}")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
