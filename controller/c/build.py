@@ -43,7 +43,8 @@ CALIB_INPUTS = ("controller/estimator.py", "controller/policies.py", "controller
                 "dbc/database.py")
 WARNINGS = ("-Wall", "-Wextra", "-Werror", "-pedantic")
 # -ffp-contract=off: no fused multiply-adds, so the arithmetic is the Python controller's
-CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fstack-usage", *WARNINGS)
+CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fstack-usage", "-fcallgraph-info=su",
+          *WARNINGS)
 SANITIZE = ("-std=c99", "-O1", "-g", "-fno-omit-frame-pointer", "-ffp-contract=off",
             "-fsanitize=address,undefined", "-fno-sanitize-recover=all", *WARNINGS)
 

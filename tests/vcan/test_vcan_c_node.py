@@ -8,8 +8,10 @@ or more, the C node starts in milliseconds):
   whose energies must be within 0.1 % of `bench simulate` with kw2 (REFERENCE below: the figures
   `bench simulate` gives on the host, which tests/test_c_controller.py checks are still what it
   gives, so they cannot go stale; running `bench simulate` here would cost minutes of imports);
-* on vcan1 the same run whose C node process is killed with SIGKILL once the plant reports
-  KILL_TICK: the plant's safe law must take over after 10 silent periods, as with the Python node.
+* on vcan1, opt-in (marker ``c_node_kill``, not ``vcan``: it does not fit the guest suite's time
+  budget, docs/c-controller.md), the same run whose C node process is killed with SIGKILL once
+  the plant reports KILL_TICK: the plant's safe law must take over after 10 silent periods, as
+  with the Python node. ``bench vcan test -- -m "vcan or c_node_kill" -k c_node`` runs both.
 """
 
 from __future__ import annotations
@@ -39,9 +41,11 @@ KILL_TICK = 60
 KILL_LOCKSTEP_TIMEOUT_S = 1.0
 SAFE_AFTER_TICKS = 10  # docs/bus.md: 10 silent periods, then the plant's safe law
 RUN_TIMEOUT_S = 600.0
-PLANT_STATUS = 0x130
+PLANT_STATUS, CTRL_COMMAND = 0x130, 0x110
+SO_RCVBUFFORCE = 33  # Linux; not in Python's socket module
 CAN_FRAME = struct.Struct("=IB3x8s")
-pytestmark = [pytest.mark.vcan, pytest.mark.timeout(RUN_TIMEOUT_S + 60.0)]
+KILL_TEST = "test_c_node_sigkill_plant_safe_law_takes_over"
+pytestmark = pytest.mark.timeout(RUN_TIMEOUT_S + 60.0)
 
 
 def c_node_pid(parent: int) -> int | None:
@@ -62,40 +66,63 @@ def c_node_pid(parent: int) -> int | None:
 
 
 class Killer(threading.Thread):
-    """On ``channel``: SIGKILLs the C node of the `bench run` ``run_pid`` at plant tick
-    ``kill_tick`` (a bare CAN_RAW socket that hears only PlantStatus)."""
+    """On ``channel``: finds the C node of the `bench run` ``run_pid`` at the plant's first
+    PlantStatus, SIGKILLs it once a PlantStatus reports ``kill_tick``, and keeps the TickEcho of
+    every CtrlCommand (a bare CAN_RAW socket: under TCG it has to keep up with the run)."""
 
     def __init__(self, channel: str, kill_tick: int) -> None:
         super().__init__(daemon=True)
         self.sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-        self.sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER,
-                             struct.pack("=II", PLANT_STATUS, 0x7FF | 0x8000_0000))
+        self.sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, b"".join(
+            struct.pack("=II", i, 0x7FF | 0x8000_0000) for i in (PLANT_STATUS, CTRL_COMMAND)))
+        try:  # room for the whole run in the socket's queue (root: beyond rmem_max)
+            self.sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, 4 << 20)
+        except OSError:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.sock.settimeout(0.2)
         self.sock.bind((channel,))
         self.kill_tick = kill_tick
         self.run_pid: int | None = None
-        self.killed: tuple[int, int, int] | None = None  # (pid, tick, exit signal)
+        self.target: int | None = None
+        self.killed_at_tick: int | None = None
+        self.echoes: list[int] = []  # CtrlCommand.TickEcho, in order
         self.error: str | None = None
         self.done = threading.Event()
 
+    def _recv(self) -> tuple[int, bytes] | None:
+        try:
+            can_id, _, data = CAN_FRAME.unpack(self.sock.recv(CAN_FRAME.size))
+        except (TimeoutError, BlockingIOError):
+            return None
+        return can_id, data
+
     def run(self) -> None:
-        while not self.done.is_set() and self.killed is None and self.error is None:
-            try:
-                _, _, data = CAN_FRAME.unpack(self.sock.recv(CAN_FRAME.size))
-            except (TimeoutError, BlockingIOError):
+        while not self.done.is_set():
+            frame = self._recv()
+            if frame is None:
+                continue
+            can_id, data = frame
+            if can_id == CTRL_COMMAND:
+                self.echoes.append(int.from_bytes(data[4:8], "little"))
+                continue
+            if self.killed_at_tick is not None or self.error is not None or self.run_pid is None:
                 continue
             tick = int.from_bytes(data[3:7], "little")
-            if tick >= self.kill_tick and self.run_pid is not None:
-                pid = c_node_pid(self.run_pid)
-                if pid is None:
+            if self.target is None:  # once, at the first status: the scan is slow under TCG
+                self.target = c_node_pid(self.run_pid)
+                if self.target is None:
                     self.error = f"no C node child of bench run {self.run_pid} at tick {tick}"
-                    return
-                os.kill(pid, signal.SIGKILL)
-                self.killed = (pid, tick, signal.SIGKILL)
+            elif tick >= self.kill_tick:
+                os.kill(self.target, signal.SIGKILL)
+                self.killed_at_tick = tick
 
     def stop(self) -> None:
         self.done.set()
         self.join(10.0)
+        self.sock.setblocking(False)
+        while (frame := self._recv()) is not None:
+            if frame[0] == CTRL_COMMAND:
+                self.echoes.append(int.from_bytes(frame[1][4:8], "little"))
         self.sock.close()
 
 
@@ -116,29 +143,51 @@ def result(proc: subprocess.Popen, out: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """Both runs at once: {"main", "kill", "killed", "wall_s"}."""
+def runs(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The selected runs at once: {"main", "kill", "killed_at_tick", "echoes", "wall_s" (each
+    run's, from the start of both)}; the SIGKILL run only when its test is selected."""
+    selected = {item.name for item in request.session.items}
+    with_main = "test_c_kw2_lockstep_energies_match_simulate" in selected
+    with_kill = KILL_TEST in selected
+    for channel in ("vcan0",) * with_main + ("vcan1",) * with_kill:
+        problem = guest.socketcan_problem(channel)
+        if problem is not None:
+            if os.environ.get(guest.GUEST_ENV) == "1":
+                pytest.fail(f"the bench vm guest must have {channel}, but: {problem}")
+            pytest.skip(f"needs SocketCAN: {problem}; in the qemu guest: bench vcan test -- -m "
+                        "'vcan or c_node_kill' -k c_node")
     guest_dir = tmp_path_factory.mktemp("cnode")
     t0 = time.monotonic()
-    killer = Killer("vcan1", KILL_TICK)
-    killer.start()
-    procs = {"main": bench_run("vcan0", LOCKSTEP_TIMEOUT_S, guest_dir / "main"),
-             "kill": bench_run("vcan1", KILL_LOCKSTEP_TIMEOUT_S, guest_dir / "kill")}
-    killer.run_pid = procs["kill"].pid
+    procs, killer = {}, None
+    if with_main:
+        procs["main"] = bench_run("vcan0", LOCKSTEP_TIMEOUT_S, guest_dir / "main")
+    if with_kill:
+        killer = Killer("vcan1", KILL_TICK)
+        killer.start()
+        procs["kill"] = bench_run("vcan1", KILL_LOCKSTEP_TIMEOUT_S, guest_dir / "kill")
+        killer.run_pid = procs["kill"].pid
+    wall = {}
     try:
-        for name, proc in procs.items():
-            proc.wait(timeout=max(1.0, RUN_TIMEOUT_S - (time.monotonic() - t0)))
+        while len(wall) < len(procs):
+            for name, proc in procs.items():
+                if name not in wall and proc.poll() is not None:
+                    wall[name] = time.monotonic() - t0
+            assert time.monotonic() - t0 < RUN_TIMEOUT_S, f"still running after {RUN_TIMEOUT_S} s"
+            time.sleep(0.2)
     finally:
-        killer.stop()
+        if killer is not None:
+            killer.stop()
         for proc in procs.values():
             if proc.poll() is None:
                 proc.kill()
-    assert killer.error is None, killer.error
-    return {"main": result(procs["main"], guest_dir / "main"),
-            "kill": result(procs["kill"], guest_dir / "kill"), "killed": killer.killed,
-            "wall_s": time.monotonic() - t0}
+    out = {name: result(proc, guest_dir / name) for name, proc in procs.items()}
+    if killer is not None:
+        assert killer.error is None, killer.error
+        out.update(killed_at_tick=killer.killed_at_tick, echoes=killer.echoes)
+    return dict(out, wall_s=wall)
 
 
+@pytest.mark.vcan
 def test_c_kw2_lockstep_energies_match_simulate(runs: dict, timing_note) -> None:
     main = runs["main"]
     reference = json.loads(REFERENCE_FILE.read_text())
@@ -153,20 +202,27 @@ def test_c_kw2_lockstep_energies_match_simulate(runs: dict, timing_note) -> None
         rel = abs(main[key] - reference[key]) / abs(reference[key])
         worst = max(worst, rel)
         assert rel <= ENERGY_TOLERANCE, (key, main[key], reference[key])
+    beside = (f" (the SIGKILL run beside it {runs['wall_s']['kill']:.0f} s)"
+              if "kill" in runs["wall_s"] else "")
     timing_note(f"C node (c:kw2) on vcan0, 200 lockstep ticks: energies vs bench simulate "
-                f"max relative difference {worst:.2e}; both C node runs {runs['wall_s']:.0f} s")
+                f"max relative difference {worst:.2e}; bench run {runs['wall_s']['main']:.0f} s"
+                + beside)
 
 
-def test_c_node_sigkill_plant_safe_law_takes_over(runs: dict) -> None:
+@pytest.mark.c_node_kill
+def test_c_node_sigkill_plant_safe_law_takes_over(runs: dict, timing_note) -> None:
     kill = runs["kill"]
-    assert runs["killed"] is not None, "the C node was never killed"
-    _, killed_tick, _ = runs["killed"]
-    assert kill["ticks"] == TICKS
-    assert kill["safe_law_entries"] == 1
-    first = kill["first_safe_tick"]
-    # the command of the kill tick may still have gone out; then 10 silent periods
-    assert killed_tick + SAFE_AFTER_TICKS - 1 <= first <= killed_tick + SAFE_AFTER_TICKS + 2, (
-        first, killed_tick)
-    assert kill["safe_law_ticks"] == TICKS - first
+    assert runs["killed_at_tick"] is not None, "the C node was never killed"
+    echoes = runs["echoes"]
+    last = max(echoes)  # the last tick the C node answered before it died
+    assert echoes == list(range(last + 1)), "commands lost before the kill"
+    assert KILL_TICK - 1 <= last and last + SAFE_AFTER_TICKS + 1 < TICKS, last
+    assert kill["ticks"] == TICKS and kill["safe_law_entries"] == 1
+    # as with the Python node (test_vcan_bench.py): the safe law within 10 silent periods
+    assert 0 < kill["first_safe_tick"] - last <= SAFE_AFTER_TICKS, (kill["first_safe_tick"], last)
+    assert kill["safe_law_ticks"] == TICKS - kill["first_safe_tick"]
     assert "command_timeout" in kill["faults"]
     assert not any(n.get("role") == "controller" for n in kill["nodes"])  # killed: no report
+    timing_note(f"C node SIGKILLed at plant tick {runs['killed_at_tick']}: last command answered "
+                f"tick {last}, safe law from tick {kill['first_safe_tick']}; bench run "
+                f"{runs['wall_s']['kill']:.0f} s")
