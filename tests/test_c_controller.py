@@ -25,9 +25,11 @@ import numpy as np
 import pytest
 
 from bench.cli import main as bench_main
+from bench.orchestration.processes import C_NODE_COMMAND
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from controller.c.build import ROOT, Build, codec_command, ensure_built
+from controller.c.child import node_arguments
 from controller.c.figures import ENTRY_POINTS, worst_stack
 from controller.node import ControllerNode
 from controller.policies import rbf_policy
@@ -158,6 +160,9 @@ def test_golden_i_l_ref_matches_controller_runtime(build: Build, recorded, polic
 
 def test_golden_vectors_under_asan_and_ubsan(recorded) -> None:
     san = ensure_built(sanitize=True)
+    symbols = subprocess.run(["nm", str(san.harness)], capture_output=True, text=True,
+                             check=True).stdout
+    assert "__asan_init" in symbols and "__ubsan_handle" in symbols
     sent, report = drive(san, theta_args(shipped_theta_path(), "rlmcmc"), plant_lines(recorded))
     plain, _ = drive(ensure_built(), theta_args(shipped_theta_path(), "rlmcmc"),
                      plant_lines(recorded))
@@ -166,6 +171,27 @@ def test_golden_vectors_under_asan_and_ubsan(recorded) -> None:
     lines = block_lines(key, 5, 1000)
     sent, report = drive(san, theta_args(shipped_theta_path(), "rlmcmc"), lines + faulty_lines())
     assert report["params_applied"] == 1
+
+
+def test_child_arguments_run_the_shipped_theta(build: Build, recorded) -> None:
+    """What controller/c/child.py execs the node with: the harness (same argument parser) runs
+    the recorded stream as the golden test's rlmcmc."""
+    args = node_arguments("c:rlmcmc", "vcan0", None)
+    assert args[:2] == ["--channel", "vcan0"]
+    sent, report = drive(build, args, plant_lines(recorded))
+    assert report["policy"] == "c:rlmcmc" and report["param_version"] == 3
+    assert sent == drive(build, theta_args(shipped_theta_path(), "rlmcmc"),
+                         plant_lines(recorded))[0]
+
+
+def test_child_refuses_bad_input_in_one_line() -> None:
+    conf = {"spec": {"controller": "c:rbf:/no/such/theta.json", "key_file": None},
+            "bus": {"interface": "socketcan", "channel": "vcan0"}}
+    done = subprocess.run(C_NODE_COMMAND, input=json.dumps(conf) + "\n", capture_output=True,
+                          text=True, cwd=ROOT, timeout=60)
+    assert done.returncode == 1
+    assert done.stdout.startswith("ERROR theta file /no/such/theta.json: No such file")
+    assert len(done.stdout.splitlines()) == 1
 
 
 # ---- E2E, ranges, stale measurements --------------------------------------------------------------

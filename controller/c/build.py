@@ -10,8 +10,9 @@ The build generates two headers and compiles the sources of controller/c/ agains
 Every build lives in a folder named for a hash of its inputs (the C sources, the DBC, the Python
 modules the calibration comes from, the cantools and gcc versions, the flags), under
 ``.cache/cnode/`` of the repository, so a stale build is never used and a finished one is reused
-(also by the qemu guest, which sees the host's files). Builds are made in a temporary folder and
-renamed into place, so two processes building at once do not clash.
+(also by the qemu guest, which sees the host's files); a new build removes the older ones. Builds
+are made in a temporary folder and renamed into place, so two processes building at once do not
+clash.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -101,20 +103,30 @@ def _run(argv: list[str], cwd: Path) -> None:
         raise RuntimeError(f"C node build failed: {' '.join(argv)}\n{done.stdout}{done.stderr}")
 
 
-def _compile(folder: Path, flags: tuple[str, ...]) -> None:
-    gen = folder / "gen"
+def _generate(gen: Path) -> None:
+    """The generated codec and calibration header into ``gen``."""
     gen.mkdir()
-    _run(codec_command(gen), folder)
+    _run(codec_command(gen), gen)
     env_path = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
     done = subprocess.run([sys.executable, "-m", "controller.c.calib", str(gen / "vawt_calib.h")],
                           cwd=ROOT, capture_output=True, text=True,
                           env=dict(os.environ, PYTHONPATH=env_path))
     if done.returncode != 0:
         raise RuntimeError(f"C node calibration failed:\n{done.stderr}")
+
+
+def _compile(folder: Path, flags: tuple[str, ...], gen_from: Path | None) -> None:
+    """Generate (or copy from ``gen_from``, a build of the same sources) and compile."""
+    gen = folder / "gen"
+    if gen_from is None:
+        _generate(gen)
+    else:
+        shutil.copytree(gen_from, gen)
     sources = [gen / "vawt.c"] + [SRC / name for name in CORE + HOST + tuple(PROGRAMS.values())]
-    for source in sources:
-        _run(["gcc", *flags, "-I", str(SRC), "-I", str(gen), "-c", str(source),
-              "-o", f"{source.stem}.o"], folder)
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:  # one gcc per core
+        list(pool.map(lambda source: _run(["gcc", *flags, "-I", str(SRC), "-I", str(gen), "-c",
+                                           str(source), "-o", f"{source.stem}.o"], folder),
+                      sources))
     common = ["vawt.o"] + [f"{Path(n).stem}.o" for n in CORE + HOST]
     for program, main in PROGRAMS.items():
         _run(["gcc", *flags, "-o", program, f"{Path(main).stem}.o", *common, "-lm"], folder)
@@ -128,10 +140,11 @@ def ensure_built(sanitize: bool = False) -> Build:
     folder = CACHE / f"{'san' if sanitize else 'opt'}-{input_hash(flags)}"
     if (folder / "harness").exists():
         return Build(folder)
+    gen_from = ensure_built().folder / "gen" if sanitize else None  # the same generated files
     CACHE.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=CACHE))
     try:
-        _compile(tmp, flags)
+        _compile(tmp, flags, gen_from)
         try:
             tmp.rename(folder)
         except OSError:  # another process finished the same build first
@@ -139,6 +152,9 @@ def ensure_built(sanitize: bool = False) -> Build:
                 raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    for old in CACHE.glob(f"{folder.name.split('-')[0]}-*"):  # builds of older sources
+        if old != folder:
+            shutil.rmtree(old, ignore_errors=True)
     return Build(folder)
 
 

@@ -8,7 +8,6 @@
 #include <string.h>
 #include <unistd.h>
 
-#include "vawt_calib.h"
 
 static int fail(char *err, size_t err_len, const char *what, const char *arg)
 {

@@ -8,6 +8,7 @@
 #include <stdint.h>
 #include <stdio.h>
 
+#include "vawt_calib.h"
 #include "vawt_node.h"
 
 #define VAWT_HOST_PATH_MAX 4096
@@ -15,7 +16,7 @@
 struct vawt_host {
     struct vawt_policy policy;
     const char *channel;                    /* --channel (the SocketCAN main) */
-    uint8_t key[4096];
+    uint8_t key[VAWT_CAL_KEY_MAX_BYTES];
     size_t key_len;                         /* 0: no key */
     char accepted_path[VAWT_HOST_PATH_MAX]; /* <key file>.accepted */
     uint32_t highest_freshness;             /* --highest: the state file's value */
