@@ -168,9 +168,11 @@ def stream_until(proc: subprocess.Popen[bytes], deadline: float) -> bool:
     return True
 
 
-def prewarm(commands: Sequence[str]) -> int:
-    """Run each pre-warm command on the host with the guest's numba settings; first failure."""
-    env = {**os.environ, **numba_env()}
+def prewarm(commands: Sequence[str], out_dir: Path) -> int:
+    """Run each pre-warm command on the host with the guest's numba settings; first failure.
+    The commands see ``$BENCH_VM_OUT`` = ``out_dir``, the guest's writable folder, so they can
+    leave it inputs there (`bench vcan test` leaves the offline reference of its runs)."""
+    env = {**os.environ, **numba_env(), "BENCH_VM_OUT": str(out_dir)}
     for command in commands:
         say(f"pre-warming on the host: {command}")
         status = subprocess.run(shlex.split(command), cwd=REPO, env=env).returncode
@@ -225,16 +227,14 @@ def run(command: Sequence[str], *, timeout_s: float = DEFAULT_TIMEOUT_S,
     removed afterwards, unless the guest never reported a status (kept for its console log).
     """
     image = prepare()
-    status = prewarm(prewarm_commands)
-    if status != 0:
-        return status
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-        return boot(image, command, out_dir.resolve(), timeout_s, mem_mb)
+        status = prewarm(prewarm_commands, out_dir.resolve())
+        return status or boot(image, command, out_dir.resolve(), timeout_s, mem_mb)
     RUNS_DIR.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(dir=RUNS_DIR, prefix="run-"))
-    status = boot(image, command, scratch, timeout_s, mem_mb)
-    if (scratch / STATUS).exists():
+    status = prewarm(prewarm_commands, scratch) or boot(image, command, scratch, timeout_s, mem_mb)
+    if (scratch / STATUS).exists() or not (scratch / CONSOLE).exists():
         shutil.rmtree(scratch)
     return status
 

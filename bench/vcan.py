@@ -22,21 +22,32 @@ GUEST_TIMEOUT_S = 1200.0
 VCAN_TESTS = "tests/vcan"
 GUEST_SUGGESTION = ("run SocketCAN work in a qemu guest instead: bench vm -- COMMAND "
                     "(or bench vcan test)")
-# The numba kernels the vcan tests' `bench simulate` and `bench run` processes load (plant,
-# estimator, policies): compiled on the host with the guest's numba settings first, so the guest
-# loads them from the cache instead of compiling them under TCG. stdout is dropped (one metrics
-# object each), stderr is kept.
-PREWARM_RUNS = (
-    "simulate --wind dryden:seed=1 --controller kw2 --duration 1 --json",
-    "run --interface virtual --wind dryden:seed=1 --controller kw2 --duration 1 --json",
-)
+# The vcan suite's bench runs (tests/vcan/test_vcan_bench.py) and their offline reference,
+# `bench simulate` of the same wind, controller, duration and noise seed with sensor noise on.
+# The reference is computed on the host as a pre-warm command and left in the guest's folder:
+# same numba cache and CPU settings, same library files and the same SIMD paths (host and
+# `-cpu max` both have AVX2 and FMA, neither AVX-512), so the guest's bus run must equal it
+# bit for bit, and the guest is spared a `bench simulate` process (minutes of TCG imports).
+VCAN_WIND, VCAN_CONTROLLER, VCAN_NOISE_SEED, VCAN_DURATION_S = "dryden:seed=3", "kw2", 5, 2.0
+REFERENCE_FILE = "vcan-reference.json"  # in $BENCH_VM_OUT: the reference's --json object
+
+
+def reference_args() -> list[str]:
+    """`bench` arguments of the vcan suite's offline reference."""
+    return ["simulate", "--wind", VCAN_WIND, "--controller", VCAN_CONTROLLER, "--duration",
+            f"{VCAN_DURATION_S:g}", "--seed", str(VCAN_NOISE_SEED), "--noise", "on", "--json"]
 
 
 def prewarm_commands() -> list[str]:
-    """`bench vm --prewarm` commands (shell lines) for the vcan tests."""
-    python = shlex.quote(sys.executable)
-    return [shlex.join(["sh", "-c", f"{python} -m bench {args} >/dev/null"])
-            for args in PREWARM_RUNS]
+    """`bench vm --prewarm` commands (shell lines) for the vcan tests: the reference (which also
+    compiles the plant, estimator and policy kernels the guest's processes load from the cache),
+    written to $BENCH_VM_OUT; and a short run on the virtual bus (the node kernels), stdout
+    dropped. stderr is kept."""
+    bench = f"{shlex.quote(sys.executable)} -m bench"
+    reference = f'{bench} {shlex.join(reference_args())} > "$BENCH_VM_OUT/{REFERENCE_FILE}"'
+    run = (f"{bench} run --interface virtual --wind dryden:seed=1 --controller kw2 "
+           "--duration 1 --json >/dev/null")
+    return [shlex.join(["sh", "-c", line]) for line in (reference, run)]
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess[str]:

@@ -6,7 +6,9 @@ controller process killed with SIGKILL in the middle of a run.
 Under qemu TCG every node process needs a minute or more to import numpy/scipy/numba and load its
 kernels, so one module fixture runs everything and the tests only compare what it collected:
 
-* `bench simulate` on the same wind, noise seed and controller (the offline reference);
+* `bench simulate` on the same wind, noise seed and controller (the offline reference): in the
+  qemu guest of `bench vcan test` it was computed on the host before the boot (bench/vcan.py,
+  ``$BENCH_VM_OUT/vcan-reference.json``), elsewhere it runs here;
 * on vcan1 (a separate bus) a `bench run` whose controller process (found through
   ``/proc/PID/cmdline``: the child of that `bench run` with ``--node controller``) is killed with
   SIGKILL once the plant reports tick KILL_TICK; a CAN_RAW listener keeps every CtrlCommand and
@@ -43,7 +45,7 @@ import can
 import cantools
 import pytest
 
-from bench import guest
+from bench import guest, vcan
 from dbc.auth import load_key
 from dbc.codec import Encoder
 from dbc.paramblock import param_block_frames
@@ -52,8 +54,8 @@ REPO = guest.REPO
 DBC = REPO / "dbc" / "vawt.dbc"
 CANDUMP = shutil.which("candump")
 
-WIND, CONTROLLER, NOISE_SEED = "dryden:seed=3", "kw2", 5
-DURATION_S = 2.0                       # 200 lockstep ticks of 10 ms
+WIND, CONTROLLER, NOISE_SEED = vcan.VCAN_WIND, vcan.VCAN_CONTROLLER, vcan.VCAN_NOISE_SEED
+DURATION_S = vcan.VCAN_DURATION_S      # 200 lockstep ticks of 10 ms
 TICKS = 200
 # The reference run must never time out a tick (a timeout steps with the held command and the
 # energies would differ): the plant may wait this long for each command.
@@ -395,6 +397,14 @@ def _pushes(key) -> list[tuple[int, list[can.Message]]]:
     return list(zip(PUSH_TICKS, (first, second, first)))
 
 
+def _host_reference() -> dict | None:
+    """The offline reference `bench vcan test` computed on the host before booting this guest
+    (bench/vcan.py), or None where there is none (then this fixture runs `bench simulate`)."""
+    out = os.environ.get("BENCH_VM_OUT")
+    path = Path(out, vcan.REFERENCE_FILE) if out else None
+    return json.loads(path.read_text()) if path is not None and path.exists() else None
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collected]:
     if CANDUMP is None:
@@ -415,10 +425,10 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collected]:
             key_file.write_bytes(os.urandom(32))
             monitor.pushes = _pushes(load_key(key_file))
             monitor.start()
-        jobs["simulate"] = Job("simulate", [
-            sys.executable, "-m", "bench", "simulate", "--wind", WIND, "--controller", CONTROLLER,
-            "--duration", str(DURATION_S), "--seed", str(NOISE_SEED), "--noise", "on", "--json"],
-            out_dir).start()
+        host_reference = _host_reference()
+        if host_reference is None:
+            jobs["simulate"] = Job("simulate", [sys.executable, "-m", "bench",
+                                                *vcan.reference_args()], out_dir).start()
         if monitor is not None:
             jobs["kill"] = bench_run("kill", "vcan1", out_dir, KILL_LOCKSTEP_TIMEOUT_S,
                                      log=False, controller=KILL_CONTROLLER,
@@ -456,7 +466,8 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collected]:
                 f"still running after {RUN_TIMEOUT_S:g} s: "
                 f"{[n for n, j in jobs.items() if not j.poll()]} (logs in {out_dir})")
             time.sleep(0.05)
-        reference, main = jobs["simulate"].json(), jobs["main"].json()
+        reference = host_reference or jobs["simulate"].json()
+        main = jobs["main"].json()
         assert during is not None, "the vcan0 run ended before candump saw a PlantStatus frame"
         dump.wait_quiet()
         collected = Collected(
@@ -539,12 +550,13 @@ def test_three_node_processes_in_lockstep_equal_bench_simulate(
         runs: Collected, timing_note: Callable[[str], None]) -> None:
     main, ref = runs.main, runs.reference
     jobs = runs.jobs
+    simulate = f"{jobs['simulate'].wall_s:.0f} s" if "simulate" in jobs else "on the host"
     timing_note(
         f"bench on vcan0 ({WIND}, {DURATION_S:g} s, {TICKS} lockstep ticks): `bench run` "
         f"{jobs['main'].wall_s:.0f} s wall ({main['wall_total_s']:.0f} s in run_bench, "
         f"{main['wall_s']:.1f} s of lockstep ticks: {main['wall_s'] / TICKS * 1e3:.0f} ms a tick,"
         f" command latency p50 {main['latency_ms']['p50']:.1f} ms, "
-        f"p99 {main['latency_ms']['p99']:.1f} ms); `bench simulate` {jobs['simulate'].wall_s:.0f} s;"
+        f"p99 {main['latency_ms']['p99']:.1f} ms); `bench simulate` {simulate};"
         f" module fixture {runs.fixture_wall_s:.0f} s; MemAvailable during the run "
         f"{runs.mem_available_mb:.0f} MiB")
     assert main["bus"] == {"interface": "socketcan", "channel": "vcan0", "source": "arguments",
@@ -568,7 +580,9 @@ def test_three_node_processes_in_lockstep_equal_bench_simulate(
     diffs = {k: abs(main[k] - ref[k]) / max(abs(ref[k]), 1e-300) for k in ENERGY_KEYS}
     worst = max(diffs, key=diffs.get)
     exact = sum(main[k] == ref[k] for k in ENERGY_KEYS)
-    timing_note(f"bench run (3 processes, vcan0) vs bench simulate: {exact}/{len(ENERGY_KEYS)} "
+    where = "in this guest" if "simulate" in jobs else "on the host"
+    timing_note(f"bench run (3 processes, vcan0) vs bench simulate {where}: "
+                f"{exact}/{len(ENERGY_KEYS)} "
                 f"metrics bit-identical, largest relative difference {diffs[worst]:.3g} ({worst}); "
                 f"energy_elec_J {main['energy_elec_J']!r} vs {ref['energy_elec_J']!r}")
     for k in ENERGY_KEYS:
