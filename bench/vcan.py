@@ -7,11 +7,13 @@ runs the tests marked `vcan` on the host when vcan0 works there, else inside the
 
 from __future__ import annotations
 
+import json
 import os
 import shlex
 import subprocess
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from bench import guest
 
@@ -36,6 +38,14 @@ def reference_args() -> list[str]:
     """`bench` arguments of the vcan suite's offline reference."""
     return ["simulate", "--wind", VCAN_WIND, "--controller", VCAN_CONTROLLER, "--duration",
             f"{VCAN_DURATION_S:g}", "--seed", str(VCAN_NOISE_SEED), "--noise", "on", "--json"]
+
+
+def host_reference() -> dict | None:
+    """In the guest of `bench vcan test`: the reference's --json object the host computed before
+    the boot; None elsewhere (a caller then runs `bench simulate` with :func:`reference_args`)."""
+    out = os.environ.get("BENCH_VM_OUT")
+    path = Path(out, REFERENCE_FILE) if out else None
+    return json.loads(path.read_text()) if path is not None and path.exists() else None
 
 
 def prewarm_commands() -> list[str]:

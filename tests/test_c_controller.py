@@ -42,14 +42,12 @@ from dbc.codec import Decoder, Encoder
 from dbc.database import POLICY_IDS
 from dbc.mcap_reader import read_raw
 from dbc.paramblock import param_block_frames
-from learner.simulator import Scenario
 from plant_emulator.params import PlantParams
 
 WIND, SEED, DURATION_S = "dryden:seed=3", 5, 20.0
 PLANT_IDS = (0x120, 0x121, 0x130)
 COMMAND, STATUS = 0x110, 0x140
 I_QUANT_A = 0.001
-VCAN_REFERENCE = Path(__file__).parent / "vcan" / "c_node_reference.json"
 
 
 # ---- the harness ---------------------------------------------------------------------------------
@@ -343,14 +341,6 @@ def test_generated_codec_is_cantools_output_and_not_committed(build: Build,
                              text=True, check=True).stdout.split()
     assert not {"controller/c/vawt.h", "controller/c/vawt.c", "controller/c/vawt_calib.h"} & set(
         tracked)
-
-
-def test_vcan_reference_is_bench_simulate() -> None:
-    reference = json.loads(VCAN_REFERENCE.read_text())
-    metrics = Scenario("dryden:seed=3", 2.0, PlantParams(), seed=5).run("kw2").metrics
-    for key, value in reference.items():
-        if key != "command":
-            assert metrics[key] == value, key
 
 
 def test_c_spec_on_the_virtual_bus_is_one_line_exit_2(capsys) -> None:

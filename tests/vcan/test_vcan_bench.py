@@ -397,14 +397,6 @@ def _pushes(key) -> list[tuple[int, list[can.Message]]]:
     return list(zip(PUSH_TICKS, (first, second, first)))
 
 
-def _host_reference() -> dict | None:
-    """The offline reference `bench vcan test` computed on the host before booting this guest
-    (bench/vcan.py), or None where there is none (then this fixture runs `bench simulate`)."""
-    out = os.environ.get("BENCH_VM_OUT")
-    path = Path(out, vcan.REFERENCE_FILE) if out else None
-    return json.loads(path.read_text()) if path is not None and path.exists() else None
-
-
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collected]:
     if CANDUMP is None:
@@ -425,7 +417,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collected]:
             key_file.write_bytes(os.urandom(32))
             monitor.pushes = _pushes(load_key(key_file))
             monitor.start()
-        host_reference = _host_reference()
+        host_reference = vcan.host_reference()
         if host_reference is None:
             jobs["simulate"] = Job("simulate", [sys.executable, "-m", "bench",
                                                 *vcan.reference_args()], out_dir).start()

@@ -4,10 +4,10 @@
 Two runs at once, one module fixture (under qemu TCG the plant process alone imports for a minute
 or more, the C node starts in milliseconds):
 
-* on vcan0 a 200-tick run of the test_vcan_bench.py scenario (WIND, NOISE_SEED, DURATION_S),
-  whose energies must be within 0.1 % of `bench simulate` with kw2 (REFERENCE below: the figures
-  `bench simulate` gives on the host, which tests/test_c_controller.py checks are still what it
-  gives, so they cannot go stale; running `bench simulate` here would cost minutes of imports);
+* on vcan0 a 200-tick run of the test_vcan_bench.py scenario (bench/vcan.py: VCAN_WIND,
+  VCAN_NOISE_SEED, VCAN_DURATION_S), whose energies must be within 0.1 % of `bench simulate`
+  with kw2: the reference `bench vcan test` computed on the host before the boot
+  (bench.vcan.host_reference), or, run elsewhere, `bench simulate` run here;
 * on vcan1, opt-in (marker ``c_node_kill``, not ``vcan``: it does not fit the guest suite's time
   budget, docs/c-controller.md), the same run whose C node process is killed with SIGKILL once
   the plant reports KILL_TICK: the plant's safe law must take over after 10 silent periods, as
@@ -29,12 +29,12 @@ from pathlib import Path
 
 import pytest
 
-from bench import guest
+from bench import guest, vcan
 
 REPO = guest.REPO
-WIND, NOISE_SEED, DURATION_S, TICKS = "dryden:seed=3", 5, 2.0, 200  # test_vcan_bench.py's run
-# `bench simulate --wind dryden:seed=3 --controller kw2 --duration 2 --seed 5 --json` on the host
-REFERENCE_FILE = Path(__file__).with_name("c_node_reference.json")
+WIND, NOISE_SEED, DURATION_S = vcan.VCAN_WIND, vcan.VCAN_NOISE_SEED, vcan.VCAN_DURATION_S
+TICKS = 200
+C_CONTROLLER = f"c:{vcan.VCAN_CONTROLLER}"  # the C twin of the reference's controller (kw2)
 ENERGY_TOLERANCE = 1e-3  # the 0.1 %
 LOCKSTEP_TIMEOUT_S = 10.0  # the reference run must never time out a tick
 KILL_TICK = 60
@@ -128,7 +128,7 @@ class Killer(threading.Thread):
 
 def bench_run(channel: str, lockstep_timeout_s: float, out: Path) -> subprocess.Popen:
     argv = [sys.executable, "-m", "bench", "run", "--interface", "socketcan", "--channel",
-            channel, "--wind", WIND, "--controller", "c:kw2", "--duration", str(DURATION_S),
+            channel, "--wind", WIND, "--controller", C_CONTROLLER, "--duration", str(DURATION_S),
             "--seed", str(NOISE_SEED), "--noise", "on", "--lockstep-timeout",
             str(lockstep_timeout_s), "--json"]
     with out.with_suffix(".out").open("w") as stdout, out.with_suffix(".err").open("w") as err:
@@ -190,9 +190,11 @@ def runs(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactor
 @pytest.mark.vcan
 def test_c_kw2_lockstep_energies_match_simulate(runs: dict, timing_note) -> None:
     main = runs["main"]
-    reference = json.loads(REFERENCE_FILE.read_text())
+    reference = vcan.host_reference() or json.loads(subprocess.run(
+        [sys.executable, "-m", "bench", *vcan.reference_args()], cwd=REPO, check=True,
+        capture_output=True, text=True).stdout)
     node = next(n for n in main["nodes"] if n.get("role") == "controller")
-    assert node["implementation"] == "c" and node["policy"] == "c:kw2"
+    assert node["implementation"] == "c" and node["policy"] == C_CONTROLLER
     assert main["ticks"] == TICKS and main["command_timeouts"] == 0
     assert node["steps"] == TICKS and main["frames_rejected"] == 0
     assert main["safe_law_ticks"] == 0
