@@ -78,7 +78,7 @@ from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from bench.soak_faults import command_accounting, fault_plan, fault_recovery
 from bench.soak_resources import TickMonitor, baseline_s, largest, resource_growth
-from controller.specs import parse_controller
+from controller.specs import C_PREFIX, parse_controller
 from dbc.errors import SpecError
 from plant_emulator.params import RUN_MB_PER_SIM_HOUR, PlantParams, check_memory
 from plant_emulator.wind import parse_wind
@@ -99,6 +99,9 @@ def validate(hours: float, wind: str, controller: str, plant: str, threads: bool
                  f"{RUN_MB_PER_SIM_HOUR:.0f} MB per simulated hour and scenario copy: the 1 ms "
                  "wind and its temporaries, noise draws")
     parse_wind(wind)
+    if controller.strip().startswith(C_PREFIX):
+        raise SpecError(f"controller '{controller}': bench soak does not run the C node yet "
+                        "(bench run does, on SocketCAN; docs/c-controller.md)")
     parse_controller(controller)
     PlantParams.from_knobs(plant)
 

@@ -163,6 +163,7 @@ def test_tick_watcher_calls_the_hook_for_every_plant_status():
     (("--hours", "1", "--wind", "gale:3"), "wind"),
     (("--hours", "1", "--faults", "nasty"), "faults"),
     (("--hours", "1", "--controller", "nope"), "controller"),
+    (("--hours", "1", "--controller", "c:kw2"), "does not run the c node yet"),
 ])
 def test_cli_bad_input_is_one_line_exit_2(tmp_path, args, needle):
     out = _bench(*args, "--out", str(tmp_path / "o"))
