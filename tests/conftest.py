@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bench.cli import main as bench_main
 from controller.kernels import KIND_TABLE
 from dbc.mcap_reader import read_decoded
 from controller.policies import Policy
@@ -54,3 +55,22 @@ def wait_for_plant_frames(log: Path, proc: subprocess.Popen, timeout_s: float = 
 def plant_ticking():
     """:func:`wait_for_plant_frames`, as a fixture."""
     return wait_for_plant_frames
+
+
+def run_cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    """``bench ARGV`` in this process: (exit status, stdout, stderr). Bad-input tests use it
+    instead of a ``python -m bench`` process, which costs seconds of imports each; the exit
+    status is main()'s, or argparse's SystemExit code."""
+    capsys.readouterr()
+    try:
+        status = bench_main(argv)
+    except SystemExit as exc:  # argparse
+        status = exc.code
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+@pytest.fixture
+def cli(capsys: pytest.CaptureFixture[str]):
+    """:func:`run_cli` bound to this test's capsys: ``cli("simulate", "--wind", ...)``."""
+    return lambda *argv: run_cli(list(argv), capsys)

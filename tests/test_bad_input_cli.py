@@ -22,20 +22,13 @@ from pathlib import Path
 
 import pytest
 
-from bench.cli import main
 from controller.policies import THETA_S0
+from tests.conftest import run_cli
 
 THETA = json.dumps({"policy": "rbf-paper", "theta": list(THETA_S0), "version": 0})
 
 
-def bench(argv: list[str], capsys) -> tuple[int, str, str]:
-    capsys.readouterr()
-    try:
-        status = main(argv)
-    except SystemExit as exc:  # argparse
-        status = exc.code
-    out, err = capsys.readouterr()
-    return status, out, err
+bench = run_cli  # (status, stdout, stderr) of bench ARGV in this process
 
 
 def snapshot(root: Path) -> dict[str, str]:

@@ -195,15 +195,15 @@ def test_cli_json_has_the_simulate_keys_and_the_bus_keys(tmp_path):
     (("--wind", "gale:3"), "wind"),
     (("--controller", "nope"), "controller"),
 ])
-def test_cli_bad_input_is_one_line_exit_2(args, needle):
+def test_cli_bad_input_is_one_line_exit_2(cli, args, needle):
     base = {"--wind": "step:10", "--controller": "kw2", "--duration": "1"}
     argv = []
     given = dict(zip(args[::2], args[1::2]))
     for k, v in {**base, **given}.items():
         argv += [k, v]
-    out = _bench(*argv)
-    assert out.returncode == 2
-    assert len(out.stderr.strip().splitlines()) == 1 and needle in out.stderr.lower()
+    status, out, err = cli("run", *argv)
+    assert status == 2
+    assert len(err.strip().splitlines()) == 1 and needle in err.lower()
 
 
 def test_controller_holds_and_flags_when_measurements_go_stale(bus):

@@ -41,13 +41,13 @@ BAD = [
 
 
 @pytest.mark.parametrize("args,needle", BAD)
-def test_bad_input_is_one_line_and_exit_2(args, needle):
-    out = bench("simulate", *args)
-    assert out.returncode == 2
-    lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1, out.stderr
-    assert needle in lines[0] and "Traceback" not in out.stderr
-    assert out.stdout == ""
+def test_bad_input_is_one_line_and_exit_2(cli, args, needle):
+    status, out, err = cli("simulate", *args)
+    assert status == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert needle in lines[0] and "Traceback" not in err
+    assert out == ""
 
 
 def test_malformed_csv_names_file_and_line(tmp_path):

@@ -165,11 +165,11 @@ def test_tick_watcher_calls_the_hook_for_every_plant_status():
     (("--hours", "1", "--controller", "nope"), "controller"),
     (("--hours", "1", "--controller", "c:kw2"), "does not run the c node yet"),
 ])
-def test_cli_bad_input_is_one_line_exit_2(tmp_path, args, needle):
-    out = _bench(*args, "--out", str(tmp_path / "o"))
-    assert out.returncode == 2
-    assert out.stdout == "" and len(out.stderr.strip().splitlines()) == 1
-    assert needle in out.stderr.lower()
+def test_cli_bad_input_is_one_line_exit_2(tmp_path, cli, args, needle):
+    status, out, err = cli("soak", *args, "--out", str(tmp_path / "o"))
+    assert status == 2
+    assert out == "" and len(err.strip().splitlines()) == 1
+    assert needle in err.lower()
     assert not (tmp_path / "o").exists()  # refused before anything was created
 
 
