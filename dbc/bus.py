@@ -20,12 +20,15 @@ from __future__ import annotations
 
 import itertools
 import os
+import queue
 import socket
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
 import can.util
+from can.interfaces.virtual import VirtualBus
 
 from dbc.errors import SpecError
 
@@ -66,13 +69,47 @@ class BusConfig:
         return {"interface": self.interface, "channel": self.channel, "source": self.source}
 
     def open(self, **kwargs) -> can.BusABC:
-        """A new python-can Bus on this configuration (one per node: one Notifier per Bus)."""
+        """A new python-can Bus on this configuration (one per node: one Notifier per Bus);
+        ``virtual`` opens :class:`LightCopyVirtualBus`."""
         options = dict(self.kwargs, **kwargs)
         try:
+            if self.interface == "virtual":
+                return LightCopyVirtualBus(channel=self.channel, **options)
             return can.Bus(interface=self.interface, channel=self.channel, **options)
         except (can.CanError, OSError, ImportError, ValueError) as exc:
             raise SpecError(f"cannot open CAN bus {self.describe()}: {exc} (for SocketCAN: "
                             "`bench vcan up`; or pass --interface virtual)") from None
+
+
+class LightCopyVirtualBus(VirtualBus):
+    """python-can's ``virtual`` bus (same channels: it talks with every VirtualBus of this
+    process), with a lighter copy per receiver. VirtualBus.send gives each other Bus on the
+    channel ``copy.deepcopy(msg)``: 16 us per frame and receiver measured here (python-can
+    4.6), about 12 % of a lockstep tick at 15x real time for each listener (recorder, live
+    view). This send builds each receiver's Message from the fields with its own copy of the
+    data, unchecked (the sender's Message was checked when it was made): 2 us; the receivers
+    get the same fields as before (docs/performance.md)."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        timestamp = msg.timestamp if self.preserve_timestamps else time.time()
+        all_sent = True
+        for bus_queue in self.channel:
+            if bus_queue is self.queue and not self.receive_own_messages:
+                continue
+            copy = can.Message(
+                timestamp=timestamp, arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame, channel=self.channel_id, dlc=msg.dlc,
+                data=bytearray(msg.data), is_fd=msg.is_fd, is_rx=bus_queue is not self.queue,
+                bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator, check=False)
+            try:
+                bus_queue.put(copy, block=True, timeout=timeout)
+            except queue.Full:
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
 
 
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux: SO_RCVBUF past rmem_max (root)
