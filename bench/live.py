@@ -51,6 +51,7 @@ from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w
 
 RATE_HZ = 20.0  # messages per second per channel, wall clock (docs/live.md)
 BACKLOG = 1024  # messages queued per client before the SDK drops the oldest (its default)
+STOP_WAIT_S = 2.0  # how long close() waits for the SDK's server to stop [s]
 TOPIC_DERIVED = "/live/derived"
 DERIVED_SCHEMA_NAME = "bench.LiveDerived"
 _JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
@@ -109,6 +110,7 @@ class LiveServer:
             raise SpecError(f"--live {host}:{port}: cannot listen there: "
                             f"{why.strip().lower()}") from None
         self.port: int = self.server.port
+        self.stopped = False  # the SDK's server stopped within STOP_WAIT_S at close()
         self.channels: dict[str, Channel] = {
             m.name: Channel(topic_for(m.name), schema=_schema(m.name, message_schema(m)),
                             message_encoding="json", context=self.context)
@@ -117,9 +119,17 @@ class LiveServer:
                                message_encoding="json", context=self.context)
 
     def close(self) -> None:
+        """Close the channels and stop the server. foxglove-sdk's stop() waits for every client
+        connection to shut down, and a stalled client's never does (it blocked for good here,
+        with a client that had stopped reading): stop() runs in a daemon thread, waited for
+        ``STOP_WAIT_S``; past that the bench goes on and the stalled connection goes with the
+        process."""
         for ch in (*self.channels.values(), self.derived):
             ch.close()
-        self.server.stop()
+        stopper = threading.Thread(target=self.server.stop, name="bench-live-stop", daemon=True)
+        stopper.start()
+        stopper.join(STOP_WAIT_S)
+        self.stopped = not stopper.is_alive()
 
 
 # ---- the node -----------------------------------------------------------------------------------
@@ -215,8 +225,9 @@ class LiveNode(Node):
             if decoded is None:
                 continue
             name, record = decoded
-            if name == "PlantStatus":
-                self.status_tick = record["Tick"]
+            if name == "PlantStatus":  # after a run's end, the next run's ticks start at 0
+                done = record["PlantMode"] in ("DONE", "STOPPED")
+                self.status_tick = None if done else record["Tick"]
             self.server.channels[name].log(_JSON(record).encode(), log_time=timestamp_ns(msg))
             self.published += 1
         pair, self._pair = self._pair, None

@@ -158,13 +158,15 @@ def test_the_live_view_shows_every_round_with_energies_of_its_own(campaign):
     derived = [m for _, m in client.on("/live/derived")]
     runs = [m["run"] for m in derived]
     assert runs == sorted(runs) and set(runs) == set(range(1, ROUNDS + 2))
-    for run in range(1, ROUNDS + 2):  # each run's first sample starts its integrals at 0 J
+    for run in range(1, ROUNDS + 2):  # each next run's first sample starts at 0 J again
         samples = [m for m in derived if m["run"] == run]
         ticks = [m["tick"] for m in samples]
         assert ticks == sorted(ticks) and len(set(ticks)) == len(ticks), run
-        assert samples[0]["E_elec_J"] == samples[0]["E_star_J"] == 0.0, run
-        # (not E_elec_J: this short relearning's theta may draw ~0 W, read with sensor noise)
-        assert samples[-1]["E_star_J"] > 0, run
+        if run > 1:  # (run 1's first sample may precede the client's subscription)
+            assert samples[0]["E_elec_J"] == samples[0]["E_star_J"] == 0.0, run
+        # the rounds' 15 s runs (the final push run's 1 s may give one sample); not E_elec_J:
+        # this short relearning's theta may draw ~0 W, read with sensor noise
+        assert run > ROUNDS or samples[-1]["E_star_J"] > 0, run
     assert max(m["tick"] for m in derived if m["run"] == 1) <= round(0.25 * 60 / 0.01)
     assert client.on("/can/PlantStatus") and client.on("/can/CtrlStatus")
 
