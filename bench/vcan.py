@@ -51,13 +51,15 @@ def host_reference() -> dict | None:
 def prewarm_commands() -> list[str]:
     """`bench vm --prewarm` commands (shell lines) for the vcan tests: the reference (which also
     compiles the plant, estimator and policy kernels the guest's processes load from the cache),
-    written to $BENCH_VM_OUT; and a short run on the virtual bus (the node kernels), stdout
-    dropped. stderr is kept."""
+    written to $BENCH_VM_OUT; a short run on the virtual bus (the node kernels); and the C
+    controller node's build (tests/vcan/test_vcan_c_node.py: building it under TCG would take
+    minutes). stdout dropped but the reference's; stderr is kept."""
     bench = f"{shlex.quote(sys.executable)} -m bench"
     reference = f'{bench} {shlex.join(reference_args())} > "$BENCH_VM_OUT/{REFERENCE_FILE}"'
     run = (f"{bench} run --interface virtual --wind dryden:seed=1 --controller kw2 "
            "--duration 1 --json >/dev/null")
-    return [shlex.join(["sh", "-c", line]) for line in (reference, run)]
+    build = f"{shlex.quote(sys.executable)} -m controller.c.build >/dev/null"
+    return [shlex.join(["sh", "-c", line]) for line in (reference, run, build)]
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess[str]:

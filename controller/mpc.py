@@ -27,6 +27,10 @@ from plant_emulator.params import PlantParams
 
 MAX_STAGES = 2_000  # DP stages per plan (horizon / stage)
 MAX_REPLAN = 1_000  # control periods
+# DP nodes per solve, stages x speed nodes up to the trip speed x currents: 50 x the default's
+# 111 100 (one default solve takes ~4.6 ms, docs/learning.md), so a spec that would take
+# seconds per solve is refused instead of seeming to hang
+MAX_SOLVE_NODES = 5_555_000
 
 
 @dataclass(frozen=True)
@@ -82,12 +86,25 @@ def parse_mpc(spec: str) -> MpcSettings:
             raise SpecError(f"controller 'mpc': {key}={value} is not a "
                             f"{'whole number' if whole else 'number'}") from None
     settings = MpcSettings(**kw)
-    n_stages = _n_stages(settings, PlantParams())
+    plant = PlantParams()
+    n_stages = _n_stages(settings, plant)
     if n_stages > MAX_STAGES:
         raise SpecError(f"controller 'mpc': horizon / stage is more than {MAX_STAGES} DP stages")
     if n_stages * settings.stage < settings.replan:
         raise SpecError("controller 'mpc': the horizon must cover the replan interval")
+    nodes = solve_nodes(settings, plant)
+    if nodes > MAX_SOLVE_NODES:
+        raise SpecError(f"controller 'mpc': {nodes:,} DP nodes per solve (stages x speed nodes x "
+                        f"currents), more than {MAX_SOLVE_NODES:,}: a coarser domega or "
+                        "dcurrent, a longer stage or a shorter horizon")
     return settings
+
+
+def solve_nodes(s: MpcSettings, plant: PlantParams) -> int:
+    """DP nodes of one solve: stages x speed nodes up to the trip speed x current nodes."""
+    speeds = math.floor(plant.omega_trip_rad_s / s.domega + 1e-9) + 1
+    currents = math.ceil(plant.i_max_a / s.dcurrent - 1e-9) + 1
+    return _n_stages(s, plant) * speeds * currents
 
 
 def _n_stages(s: MpcSettings, plant: PlantParams) -> int:

@@ -74,6 +74,7 @@ def test_lockstep_on_the_bus_equals_offline():
     ("mpc:stage=2.5", "stage=2.5 is not a whole number"),
     ("mpc:horizon=0.02,stage=1,replan=5", "cover the replan"),
     ("mpc:replan=5,replan=6", "twice"),
+    ("mpc:domega=0.01,dcurrent=0.01", "DP nodes per solve"),
 ])
 def test_bad_spec_is_one_line_exit_2(spec, needle, capsys):
     with pytest.raises(SpecError):

@@ -15,6 +15,9 @@ from __future__ import annotations
 from bench.commands.common import Output, positive_int, positive_seconds, writing
 
 REPORT_FILES = ("report.md", "report.json", "gusts.png")
+# the rotor starts from rest: in the first second or so kw2 delivers no energy, and every ratio
+# of the report is to kw2's E_elec
+MIN_DURATION_S = 4.0
 
 
 def add_subparser(subparsers) -> None:
@@ -24,7 +27,8 @@ def add_subparser(subparsers) -> None:
                               description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="out/gusts")
-    p.add_argument("--duration", type=positive_seconds, default=600.0, help="per wind [s]")
+    p.add_argument("--duration", type=positive_seconds, default=600.0,
+                   help=f"per wind [s], at least {MIN_DURATION_S:g}")
     p.add_argument("--per-mean", type=positive_int, default=1,
                    help="seeds per mean wind and class (at most 9)")
     p.add_argument("--mpc", default="mpc", help="the mpc spec to score (docs/cli.md)")
@@ -43,6 +47,9 @@ def run(args) -> int:
     if not args.mpc.startswith("mpc"):
         raise SpecError(f"--mpc '{args.mpc}': expected an mpc spec (mpc or mpc:KEY=V,...)")
     parse_controller(args.mpc)
+    if args.duration < MIN_DURATION_S:
+        raise SpecError(f"--duration {args.duration:g}: at least {MIN_DURATION_S:g} s (the rotor "
+                        "starts from rest; the ratios are to kw2's E_elec)")
     if args.per_mean > 9:
         raise SpecError(f"--per-mean {args.per_mean}: at most 9 (seeds stay below 1000)")
     with writing([Output("--out", args.out, "dir", writes=REPORT_FILES)]):

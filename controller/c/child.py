@@ -63,11 +63,20 @@ def main() -> int:
                               conf["spec"].get("key_file"))
         program = ensure_built().node
     except SpecError as exc:
-        sys.stdout.write(f"ERROR {exc}\n")
-        sys.stdout.flush()
-        return 1
-    os.execv(program, [str(program), *args])
-    return 1  # not reached: execv replaced this process
+        return _error(str(exc))
+    except (OSError, RuntimeError) as exc:  # no gcc, a failed compile, an unwritable .cache
+        return _error(f"the C node cannot be built: {str(exc).strip().splitlines()[0]}")
+    try:
+        os.execv(program, [str(program), *args])  # replaces this process: no return
+    except OSError as exc:
+        return _error(f"the C node cannot start: {exc}")
+
+
+def _error(line: str) -> int:
+    """The one ERROR line the supervisor turns into bench's one-line error (exit status 2)."""
+    sys.stdout.write(f"ERROR {line}\n")
+    sys.stdout.flush()
+    return 1
 
 
 if __name__ == "__main__":
