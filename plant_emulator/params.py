@@ -1,4 +1,4 @@
-"""The one parameter definition of the plant (../shared/spec/plant-model.md), with units.
+"""The one parameter definition of the plant (docs/plant-model.md), with units.
 
 Everything numeric about the turbine lives here; kernels receive it packed as a float64 array
 (:meth:`PlantParams.pack`) whose layout is the ``P_*`` index constants below.

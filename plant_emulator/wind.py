@@ -1,4 +1,4 @@
-"""Wind profiles U_w(t) [m/s] sampled at the plant step (../shared/spec/wind.md).
+"""Wind profiles U_w(t) [m/s] sampled at the plant step (docs/wind.md).
 
 A wind is a plain object built from a spec string by :func:`parse_wind`; ``sample(duration_s,
 dt_s)`` returns the float64 array U_w(k dt) for k = 0 .. round(duration_s / dt_s), clipped at 0.

@@ -1,4 +1,4 @@
-"""Wind profiles (plant_emulator/wind.py against ../shared/spec/wind.md)."""
+"""Wind profiles (plant_emulator/wind.py against docs/wind.md)."""
 
 from __future__ import annotations
 
