@@ -124,8 +124,12 @@ def grow_receive_buffer(bus: can.BusABC, nbytes: int) -> int | None:
     for its bookkeeping), or None on a bus without a socket (virtual: an unbounded queue).
     """
     sock = getattr(bus, "socket", None)
-    if not isinstance(sock, socket.socket):
-        return None
+    return grow_socket_receive_buffer(sock, nbytes) if isinstance(sock, socket.socket) else None
+
+
+def grow_socket_receive_buffer(sock: socket.socket, nbytes: int) -> int:
+    """:func:`grow_receive_buffer` on a socket itself (a bare CAN_RAW socket): the queue size
+    granted [bytes]."""
     try:
         sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, nbytes)
     except OSError:

@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import functools
 import os
-from collections.abc import Callable, Iterator
+import socket
+import struct
+from collections.abc import Callable, Iterable, Iterator
 
 import can
 import pytest
 
 from bench import guest
+from dbc.bus import grow_socket_receive_buffer
 
 TIMINGS = pytest.StashKey[list[str]]()
 
@@ -33,6 +36,20 @@ def require_channel(channel: str) -> None:
     if os.environ.get(guest.GUEST_ENV) == "1":
         pytest.fail(f"the bench vm guest must have {channel}, but: {problem}")
     pytest.skip(f"needs SocketCAN: {problem}; `bench vcan test` runs these inside a qemu guest")
+
+
+def raw_can_socket(channel: str, ids: Iterable[int], queue_bytes: int = 4 << 20,
+                   timeout_s: float = 0.2) -> socket.socket:
+    """A bare CAN_RAW socket (not python-can: under TCG a listener must keep up with the run)
+    bound to ``channel``, receiving only the standard-ID data frames ``ids`` (kernel filters),
+    with a ``queue_bytes`` receive queue (room for a whole run; as root beyond rmem_max)."""
+    sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, b"".join(
+        struct.pack("=II", i, 0x7FF | socket.CAN_EFF_FLAG) for i in ids))
+    grow_socket_receive_buffer(sock, queue_bytes)
+    sock.settimeout(timeout_s)
+    sock.bind((channel,))
+    return sock
 
 
 @pytest.hookimpl(tryfirst=True)

@@ -49,6 +49,7 @@ from bench import guest, vcan
 from dbc.auth import load_key
 from dbc.codec import Encoder
 from dbc.paramblock import param_block_frames
+from tests.vcan.conftest import raw_can_socket
 
 REPO = guest.REPO
 DBC = REPO / "dbc" / "vawt.dbc"
@@ -78,7 +79,6 @@ FOREIGN = ([(0x7E5, False, bytes([i] * 8)) for i in range(8)]
 
 CAN_FRAME = struct.Struct("=IB3x8s")  # struct can_frame
 CAN_EFF_FLAG = 0x8000_0000
-SO_RCVBUFFORCE = 33  # Linux; not in Python's socket module
 PLANT_STATUS, CTRL_COMMAND, CTRL_STATUS = 0x130, 0x110, 0x140
 # the vcan1 run (the SIGKILL one) runs rlmcmc with a key file and gets, before the kill, a good
 # push of version SHIPPED + 1, a good one of SHIPPED + 2, then the first one's frames replayed
@@ -217,17 +217,8 @@ class KillMonitor(threading.Thread):
 
     def __init__(self, channel: str, kill_tick: int) -> None:
         super().__init__(daemon=True)
-        self.sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-        self.sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, b"".join(
-            struct.pack("=II", i, 0x7FF | CAN_EFF_FLAG)
-            for i in (CTRL_COMMAND, PLANT_STATUS, CTRL_STATUS)))
         # a slow guest must not drop frames: room for the whole run in the socket's queue
-        try:  # beyond net.core.rmem_max (root)
-            self.sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, 4 << 20)
-        except OSError:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-        self.sock.settimeout(0.2)
-        self.sock.bind((channel,))
+        self.sock = raw_can_socket(channel, (CTRL_COMMAND, PLANT_STATUS, CTRL_STATUS))
         self.kill_tick = kill_tick
         self.run_pid: int | None = None
         self.frames: list[tuple[int, bytes]] = []

@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -30,6 +29,7 @@ from pathlib import Path
 import pytest
 
 from bench import guest, vcan
+from tests.vcan.conftest import raw_can_socket
 
 REPO = guest.REPO
 WIND, NOISE_SEED, DURATION_S = vcan.VCAN_WIND, vcan.VCAN_NOISE_SEED, vcan.VCAN_DURATION_S
@@ -42,7 +42,6 @@ KILL_LOCKSTEP_TIMEOUT_S = 1.0
 SAFE_AFTER_TICKS = 10  # docs/bus.md: 10 silent periods, then the plant's safe law
 RUN_TIMEOUT_S = 600.0
 PLANT_STATUS, CTRL_COMMAND = 0x130, 0x110
-SO_RCVBUFFORCE = 33  # Linux; not in Python's socket module
 CAN_FRAME = struct.Struct("=IB3x8s")
 KILL_TEST = "test_c_node_sigkill_plant_safe_law_takes_over"
 pytestmark = pytest.mark.timeout(RUN_TIMEOUT_S + 60.0)
@@ -72,15 +71,7 @@ class Killer(threading.Thread):
 
     def __init__(self, channel: str, kill_tick: int) -> None:
         super().__init__(daemon=True)
-        self.sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-        self.sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, b"".join(
-            struct.pack("=II", i, 0x7FF | 0x8000_0000) for i in (PLANT_STATUS, CTRL_COMMAND)))
-        try:  # room for the whole run in the socket's queue (root: beyond rmem_max)
-            self.sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, 4 << 20)
-        except OSError:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-        self.sock.settimeout(0.2)
-        self.sock.bind((channel,))
+        self.sock = raw_can_socket(channel, (PLANT_STATUS, CTRL_COMMAND))
         self.kill_tick = kill_tick
         self.run_pid: int | None = None
         self.target: int | None = None
