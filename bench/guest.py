@@ -229,13 +229,14 @@ def run(command: Sequence[str], *, timeout_s: float = DEFAULT_TIMEOUT_S,
     image = prepare()
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-        status = prewarm(prewarm_commands, out_dir.resolve())
-        return status or boot(image, command, out_dir.resolve(), timeout_s, mem_mb)
-    RUNS_DIR.mkdir(parents=True, exist_ok=True)
-    scratch = Path(tempfile.mkdtemp(dir=RUNS_DIR, prefix="run-"))
-    status = prewarm(prewarm_commands, scratch) or boot(image, command, scratch, timeout_s, mem_mb)
-    if (scratch / STATUS).exists() or not (scratch / CONSOLE).exists():
-        shutil.rmtree(scratch)
+        folder = out_dir.resolve()
+    else:
+        RUNS_DIR.mkdir(parents=True, exist_ok=True)
+        folder = Path(tempfile.mkdtemp(dir=RUNS_DIR, prefix="run-"))
+    status = prewarm(prewarm_commands, folder) or boot(image, command, folder, timeout_s, mem_mb)
+    # a scratch folder goes, unless a guest that booted never reported (its console log stays)
+    if out_dir is None and ((folder / STATUS).exists() or not (folder / CONSOLE).exists()):
+        shutil.rmtree(folder)
     return status
 
 

@@ -110,7 +110,6 @@ class LiveServer:
             raise SpecError(f"--live {host}:{port}: cannot listen there: "
                             f"{why.strip().lower()}") from None
         self.port: int = self.server.port
-        self.stopped = False  # the SDK's server stopped within STOP_WAIT_S at close()
         self.channels: dict[str, Channel] = {
             m.name: Channel(topic_for(m.name), schema=_schema(m.name, message_schema(m)),
                             message_encoding="json", context=self.context)
@@ -129,7 +128,6 @@ class LiveServer:
         stopper = threading.Thread(target=self.server.stop, name="bench-live-stop", daemon=True)
         stopper.start()
         stopper.join(STOP_WAIT_S)
-        self.stopped = not stopper.is_alive()
 
 
 # ---- the node -----------------------------------------------------------------------------------

@@ -54,11 +54,12 @@ def prewarm_commands() -> list[str]:
     written to $BENCH_VM_OUT; a short run on the virtual bus (the node kernels); and the C
     controller node's build (tests/vcan/test_vcan_c_node.py: building it under TCG would take
     minutes). stdout dropped but the reference's; stderr is kept."""
-    bench = f"{shlex.quote(sys.executable)} -m bench"
-    reference = f'{bench} {shlex.join(reference_args())} > "$BENCH_VM_OUT/{REFERENCE_FILE}"'
-    run = (f"{bench} run --interface virtual --wind dryden:seed=1 --controller kw2 "
+    python = shlex.quote(sys.executable)
+    reference = (f"{python} -m bench {shlex.join(reference_args())} "
+                 f'> "$BENCH_VM_OUT/{REFERENCE_FILE}"')
+    run = (f"{python} -m bench run --interface virtual --wind dryden:seed=1 --controller kw2 "
            "--duration 1 --json >/dev/null")
-    build = f"{shlex.quote(sys.executable)} -m controller.c.build >/dev/null"
+    build = f"{python} -m controller.c.build >/dev/null"
     return [shlex.join(["sh", "-c", line]) for line in (reference, run, build)]
 
 
