@@ -82,7 +82,8 @@ CAN_EFF_FLAG = 0x8000_0000
 PLANT_STATUS, CTRL_COMMAND, CTRL_STATUS = 0x130, 0x110, 0x140
 # the vcan1 run (the SIGKILL one) runs rlmcmc with a key file and gets, before the kill, a good
 # push of version SHIPPED + 1, a good one of SHIPPED + 2, then the first one's frames replayed
-# (a recorded push): at these plant status ticks (docs/bus.md, parameter block)
+# (a recorded push): at these plant status ticks, each once the previous push's version is
+# reported (docs/bus.md, parameter block)
 PUSH_TICKS = (10, 25, 40)
 KILL_CONTROLLER = "rlmcmc"
 RCVLISTS = ("rcvlist_all", "rcvlist_fil", "rcvlist_inv", "rcvlist_sff", "rcvlist_eff")
@@ -229,7 +230,9 @@ class KillMonitor(threading.Thread):
         self.target: int | None = None
         self.plant_started = threading.Event()
         self.done = threading.Event()
-        self.pushes: list[tuple[int, list[can.Message]]] = []  # (status tick, frames), in order
+        # (status tick, the ParamVersion a CtrlStatus must have reported first or None, frames)
+        self.pushes: list[tuple[int, int | None, list[can.Message]]] = []
+        self.version_seen: int | None = None  # the last CtrlStatus.ParamVersion heard
         self.pushed_at: list[int] = []  # the status tick at which each push went out
         self.pushed_index: list[int] = []  # how many frames had been heard by then
 
@@ -246,12 +249,17 @@ class KillMonitor(threading.Thread):
             if frame is None:
                 continue
             self.frames.append(frame)
+            if frame[0] == CTRL_STATUS:
+                self.version_seen = int.from_bytes(frame[1][6:8], "little")
             if (frame[0] == PLANT_STATUS and self.killed_pid is None and self.kill_error is None
                     and self.run_pid is not None):
                 tick = int.from_bytes(frame[1][3:7], "little")
                 self.plant_started.set()
-                while self.pushes and tick >= self.pushes[0][0]:
-                    for msg in self.pushes.pop(0)[1]:
+                # a push goes once its tick has come and the controller has reported the
+                # previous push's version (under TCG a status can lag a push by 10 ticks)
+                while self.pushes and tick >= self.pushes[0][0] and (
+                        self.pushes[0][1] in (None, self.version_seen)):
+                    for msg in self.pushes.pop(0)[2]:
                         self.sock.send(CAN_FRAME.pack(msg.arbitration_id, msg.dlc,
                                                       bytes(msg.data).ljust(8, b"\0")))
                     self.pushed_at.append(tick)
@@ -378,14 +386,15 @@ def _shipped_theta() -> tuple[list[float], int]:
     return doc["theta"], int(doc["version"])
 
 
-def _pushes(key) -> list[tuple[int, list[can.Message]]]:
-    """Push A (version v + 1, freshness 1), push B (v + 2, freshness 2), then A's very frames
-    again: a recorded push replayed, which the controller must reject as stale."""
+def _pushes(key) -> list[tuple[int, int | None, list[can.Message]]]:
+    """Push A (version v + 1, freshness 1), push B (v + 2, freshness 2) once v + 1 is reported,
+    then A's very frames again once v + 2 is: a recorded push replayed, which the controller
+    must reject as stale."""
     theta, version = _shipped_theta()
     enc = Encoder()
     first = param_block_frames(enc, version + 1, theta, key=key, freshness=1)
     second = param_block_frames(enc, version + 2, theta, key=key, freshness=2)
-    return list(zip(PUSH_TICKS, (first, second, first)))
+    return list(zip(PUSH_TICKS, (None, version + 1, version + 2), (first, second, first)))
 
 
 @pytest.fixture(scope="module")
