@@ -1,4 +1,5 @@
-"""Evaluate controllers on many (wind, duration, seed) cases in parallel processes, with progress.
+"""Evaluate controllers on many (wind, duration, seed) cases as independent jobs (learner/engine.py:
+forked processes by default, or Ray), with progress.
 
 A case is (wind spec, duration_s, controller, noise seed); a controller is a spec string of docs/cli.md
 (kw2, mppt1, mppt2, oracle, rlmcmc, rbf:PATH.json) or a theta (list/array) of the paper or rich
@@ -7,14 +8,13 @@ policy. Results are the metrics dicts of :meth:`learner.simulator.Scenario.run`,
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
 import sys
 from dataclasses import dataclass
 
 import numpy as np
 
 from controller.policies import rbf_policy
+from learner.engine import Engine, current
 from learner.simulator import TRACE_COLUMNS, Scenario
 from plant_emulator.params import PlantParams
 
@@ -59,31 +59,32 @@ def run_case(case: Case):
     return m
 
 
+def _run_cases(_shared: None, cases: list[Case]) -> list[dict]:
+    """One job: a run of adjacent cases (they share the worker's scenario cache)."""
+    return [run_case(c) for c in cases]
+
+
 def evaluate(cases: list[Case], processes: int | None = None, progress: bool = True,
-             desc: str = "evaluate") -> list[dict]:
-    """Run every case; cases sharing a wind and seed should be adjacent (a scenario cache)."""
-    processes = max(1, min(processes or (os.cpu_count() or 1), len(cases)))
+             desc: str = "evaluate", engine: Engine | None = None) -> list[dict]:
+    """Run every case, in jobs of adjacent cases on ``engine`` (default
+    :func:`learner.engine.current`, a local pool of ``processes`` workers); results in case
+    order. Cases sharing a wind and seed should be adjacent (a scenario cache per worker)."""
+    engine = engine or current(processes)
+    chunk = max(1, len(cases) // (engine.slots() * 8))
+    jobs = [cases[k:k + chunk] for k in range(0, len(cases), chunk)]
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(cases), desc=desc, unit="run", file=sys.stderr, dynamic_ncols=True,
                    mininterval=0.5 if sys.stderr.isatty() else 15.0)
-    out = []
+    out: list = [None] * len(jobs)
     try:
-        if processes == 1:
-            for c in cases:
-                out.append(run_case(c))
-                if bar is not None:
-                    bar.update(1)
-            return out
-        chunk = max(1, len(cases) // (processes * 8))
-        with mp.get_context("fork").Pool(processes) as pool:
-            for m in pool.imap(run_case, cases, chunksize=chunk):
-                out.append(m)
-                if bar is not None:
-                    bar.update(1)
-        return out
+        for k, metrics in engine.run(_run_cases, jobs, poll=None if bar is None else bar.refresh):
+            out[k] = metrics
+            if bar is not None:
+                bar.update(len(metrics))
+        return [m for job in out for m in job]
     finally:
         if bar is not None:
             bar.close()

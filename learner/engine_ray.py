@@ -1,0 +1,142 @@
+"""The Ray backend of learner/engine.py: the same jobs as Ray tasks, embedded or on a cluster.
+
+Loaded only when a verb is given ``--engine ray`` (it imports ray at module top; `bench --help`
+and the default local pool never load it). docs/fleet.md has the measured costs.
+
+- Where: ``address`` (``--ray-address``, else the RAY_ADDRESS variable): a running cluster,
+  ``HOST:PORT`` of its head (or ``ray://HOST:PORT`` for Ray Client); the address is probed with
+  one TCP connection of PROBE_S first, so an unreachable one is one line (SpecError) at once
+  instead of Ray's minute of retries. Without one: an embedded Ray of ``num_cpus`` CPUs (default
+  all) started here and shut down by :meth:`RayEngine.close`, bound to 127.0.0.1 (below), with no
+  dashboard and no usage statistics. A Ray that this process already joined (a test's session,
+  or a task of this engine submitting its own jobs) is used as it is and never shut down here.
+- Loopback only: Ray 2.61 turns a node address of 127.0.0.1 into this machine's routable
+  address (``services.resolve_ip_for_localhost``), and its gRPC servers then listen on every
+  interface. For the embedded Ray that lookup is bypassed while ``ray.init`` runs, so the node
+  is 127.0.0.1 and every Ray server listens on loopback only (checked with ``ss -tlnp`` in
+  docs/fleet.md and by tests/test_engine.py).
+- Quiet: the workers' output does not reach the terminal (``log_to_driver=False``), Ray's own
+  loggers log errors only.
+- Failures: a job whose worker died (killed, out of memory) is retried by Ray (TASK_RETRIES);
+  an exception raised by a job is raised again here as itself, not as Ray's wrapper.
+- Shared data goes once into the object store (``ray.put``); at most IN_FLIGHT_PER_SLOT jobs per
+  slot are submitted ahead, so results come back (and sweep rows are written) as jobs finish.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+import ray
+import ray._private.services as ray_services
+from ray.exceptions import RayTaskError
+
+from dbc.errors import SpecError
+from learner.engine import POLL_S
+
+PROBE_S = 3.0            # wall seconds to reach a cluster's address before giving up
+TASK_RETRIES = 3         # a job whose worker died is run again this many times
+IN_FLIGHT_PER_SLOT = 2   # jobs submitted ahead per slot
+LOOPBACK = "127.0.0.1"
+
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+
+
+@ray.remote(max_retries=TASK_RETRIES)
+def _job(fn: Callable[[Any, Any], Any], shared: Any, index: int, item: Any) -> tuple[int, Any]:
+    return index, fn(shared, item)
+
+
+def probe(address: str) -> None:
+    """SpecError (one line) unless a TCP connection to ``address`` (HOST:PORT, optionally
+    ``ray://``) opens within PROBE_S."""
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise SpecError(f"--ray-address '{address}': expected HOST:PORT (or ray://HOST:PORT)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_S).close()
+    except OSError as exc:
+        why = "timed out" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc)).lower()
+        raise SpecError(f"--ray-address {address}: cannot reach a Ray cluster there ({why} "
+                        f"after at most {PROBE_S:g} s)") from None
+
+
+class RayEngine:
+    """Jobs as Ray tasks (module docstring). ``num_cpus``: CPUs of the embedded Ray (default
+    all of this machine's); with a cluster, the cluster's CPUs are the slots."""
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, num_cpus: int | None = None):
+        self.address = address or os.environ.get("RAY_ADDRESS") or None
+        self.num_cpus = num_cpus
+        self._started = False   # this engine started the Ray it uses (and shuts it down)
+
+    def __reduce__(self):  # inside a task: the same settings, never the parent's Ray to stop
+        return (RayEngine, (self.address, self.num_cpus))
+
+    def start(self) -> None:
+        """Join or start Ray (module docstring); a no-op once joined."""
+        if ray.is_initialized():
+            return
+        quiet = {"log_to_driver": False, "logging_level": logging.ERROR,
+                 "configure_logging": True, "include_dashboard": False}
+        if self.address:
+            probe(self.address)
+            ray.init(address=self.address, **quiet)
+        else:
+            resolve = ray_services.resolve_ip_for_localhost
+            ray_services.resolve_ip_for_localhost = lambda host: host   # keep 127.0.0.1
+            try:
+                ray.init(num_cpus=self.num_cpus, _node_ip_address=LOOPBACK, **quiet)
+            finally:
+                ray_services.resolve_ip_for_localhost = resolve
+        self._started = True
+
+    def close(self) -> None:
+        """Shut down the Ray this engine started (its processes end with it)."""
+        if self._started:
+            ray.shutdown()
+            self._started = False
+
+    def __enter__(self) -> RayEngine:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def slots(self) -> int:
+        self.start()
+        return max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+    def run(self, fn: Callable[[Any, Any], Any], items: Sequence, shared: Any = None,
+            poll: Callable[[], None] | None = None) -> Iterator[tuple[int, Any]]:
+        self.start()
+        shared_ref = ray.put(shared)
+        ahead = IN_FLIGHT_PER_SLOT * self.slots()
+        todo = iter(enumerate(items))
+        pending: list = []
+        try:
+            while True:
+                while len(pending) < ahead and (nxt := next(todo, None)) is not None:
+                    pending.append(_job.remote(fn, shared_ref, *nxt))
+                if not pending:
+                    return
+                done, pending = ray.wait(pending, num_returns=1, timeout=POLL_S)
+                if not done:
+                    if poll is not None:
+                        poll()
+                    continue
+                try:
+                    pair = ray.get(done[0])
+                except RayTaskError as exc:
+                    raise exc.cause from None
+                yield pair
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
