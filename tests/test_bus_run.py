@@ -206,54 +206,6 @@ def test_cli_bad_input_is_one_line_exit_2(cli, args, needle):
     assert len(err.strip().splitlines()) == 1 and needle in err.lower()
 
 
-def test_controller_holds_and_flags_when_measurements_go_stale(bus):
-    """A realtime plant that falls silent: the controller repeats its last command, flags it."""
-    import threading
-    import time
-
-    from controller.node import ControllerNode
-    from controller.policies import kw2_policy
-    from controller.runtime import ControllerRuntime
-    from dbc.database import H_HOLDING, H_MEAS_STALE
-    from dbc.node import Node
-    from plant_emulator.params import PlantParams
-
-    class FakePlant(Node):
-        role = "fake-plant"
-        consumes = frozenset({"CtrlCommand", "CtrlStatus"})
-
-        def __init__(self):
-            super().__init__(bus)
-            self.commands, self.statuses = [], []
-
-        def on_frame(self, name, s, msg):
-            (self.commands if name == "CtrlCommand" else self.statuses).append(s)
-
-    params = PlantParams()
-    ctrl = ControllerNode(bus, ControllerRuntime(kw2_policy(params), params))
-    fake = FakePlant()
-    threads = [threading.Thread(target=n.run, daemon=True) for n in (ctrl, fake)]
-    for t in threads:
-        t.start()
-    ctrl.started.wait(5)
-    fake.started.wait(5)
-    for k in range(5):
-        fake.send("PlantMeasA", {"U_w": 9.0, "Omega_r": 12.0, "MeasA_Tick16": k})
-        fake.send("PlantMeasB", {"I_L": 2.0, "V_L": 12.0, "MeasB_Tick16": k})
-        fake.send("PlantStatus", {"PlantMode": 1, "Faults": 0, "Tick": k, "TimingMode": 0})
-        time.sleep(0.01)
-    time.sleep(0.25)  # > 50 ms of silence
-    ctrl.stop()
-    fake.stop()
-    for t in threads:
-        t.join(5)
-    answered = [c for c in fake.commands if c["TickEcho"] == 4]
-    assert len(answered) > 5  # the answer to tick 4, then repeats of it while stale
-    assert len({c["I_L_ref"] for c in answered}) == 1
-    assert ctrl.stale_events == 1 and ctrl.held_commands >= 5
-    assert any(s["Health"] & H_MEAS_STALE and s["Health"] & H_HOLDING for s in fake.statuses)
-
-
 def test_ctrl_c_stops_cleanly_with_partial_metrics(tmp_path, plant_ticking):
     import signal
     import time

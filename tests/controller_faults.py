@@ -1,0 +1,309 @@
+"""The controller node's fault tests, one suite for every controller implementation and bus.
+
+As python-can's back2back tests do, the tests are written once, in :class:`ControllerFaultSuite`,
+and run wherever a subclass points them: ``tests/test_controller_faults.py`` runs them on the
+Python node over python-can's virtual bus; ``tests/vcan/test_vcan_controller_faults.py`` on the C
+node (controller/c/) and on the Python node over SocketCAN vcan0, in the qemu guest of
+``bench vcan test``.
+
+A :class:`ScriptedPlant` stands in for the plant emulator: it sends each tick's PlantMeasA,
+PlantMeasB and PlantStatus with the codec's E2E protection, injects the faulty frames of
+docs/bus.md (bad CRC, replayed counter, out-of-range value, bad DLC, unknown id) between a tick's
+measurements and its status, where a frame the controller wrongly accepted would change that
+tick's command, and collects what the controller answers. The controller under test runs the kw2
+law (the same in both implementations), so a faulted run must answer exactly as a clean one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import can
+import pytest
+
+from controller.node import ControllerNode
+from controller.policies import kw2_policy
+from controller.runtime import ControllerRuntime
+from dbc.bus import BusConfig
+from dbc.codec import Decoder, Encoder
+from dbc.database import (
+    H_HOLDING,
+    H_MEAS_STALE,
+    MODE_CONTROLLER,
+    MODE_DONE,
+    TIMING_MODES,
+    signal_range,
+)
+from plant_emulator.params import PlantParams
+
+TICKS = 40                  # lockstep ticks of the fault runs
+ANSWER_TIMEOUT_S = 10.0     # the wait for one command (a Python node under qemu TCG is slow)
+STALE_S = 0.05              # docs/bus.md: no complete tick for 50 ms -> hold and flag
+SILENCE_S = 0.5             # the plant's silence in the stale test (10 x STALE_S)
+UNKNOWN_ID = 0x7E5          # in no message of the DBC
+# tick -> the faulty frames sent between its measurements and its status
+FAULT_PLAN = {5: ("bad_crc",), 8: ("replay",), 11: ("out_of_range",) * 2, 14: ("bad_dlc",),
+              17: ("unknown_id",) * 3, 20: ("bad_crc", "replay", "status_replay"),
+              26: ("status_replay",), 30: ("out_of_range", "bad_dlc", "unknown_id")}
+# the Decoder's reject reason of each fault (docs/bus.md, "Validation")
+REASON = {"bad_crc": "bad_crc", "replay": "bad_counter", "status_replay": "bad_counter",
+          "out_of_range": "out_of_range", "bad_dlc": "bad_dlc", "unknown_id": "unknown_id"}
+
+
+def measurements(tick: int) -> tuple[dict, dict]:
+    """PlantMeasA and PlantMeasB signals of ``tick``: a turbine speeding up in a wavy wind
+    (U_w [m/s], Omega_r [rad/s], I_L [A], V_L [V])."""
+    t16 = tick & 0xFFFF
+    a = {"U_w": round(8.0 + 0.8 * math.sin(tick / 6.0), 2), "Omega_r": round(9.0 + 0.05 * tick, 3),
+         "MeasA_Tick16": t16}
+    b = {"I_L": round(1.5 + 0.01 * tick, 3), "V_L": round(11.0 + 0.04 * tick, 2),
+         "MeasB_Tick16": t16}
+    return a, b
+
+
+@dataclass
+class Answers:
+    """What the controller sent: (TickEcho, I_L_ref) of each CtrlCommand, and each CtrlStatus."""
+
+    commands: list[tuple[int, float]] = field(default_factory=list)
+    statuses: list[dict] = field(default_factory=list)
+    arrived: threading.Condition = field(default_factory=threading.Condition)
+
+
+class ScriptedPlant(can.Listener):
+    """The plant's side of the bus, scripted: genuine frames through the codec, faulty ones
+    built from them, and every CtrlCommand and CtrlStatus the controller sends."""
+
+    def __init__(self, bus: BusConfig):
+        self.encoder = Encoder()
+        self.decoder = Decoder({"CtrlCommand", "CtrlStatus"})
+        self.answers = Answers()
+        self._bus = bus.open()
+        self._notifier = can.Notifier(self._bus, [self], timeout=0.05)
+        self._last: dict[str, can.Message] = {}
+
+    def on_message_received(self, msg: can.Message) -> None:
+        decoded = self.decoder.decode(msg)
+        if decoded is None:
+            return
+        name, s = decoded
+        with self.answers.arrived:
+            if name == "CtrlCommand":
+                self.answers.commands.append((int(s["TickEcho"]), float(s["I_L_ref"])))
+            else:
+                self.answers.statuses.append(s)
+            self.answers.arrived.notify_all()
+
+    def close(self) -> None:
+        self._notifier.stop(timeout=1.0)
+        self._bus.shutdown()
+
+    def _send(self, msg: can.Message) -> None:
+        self._bus.send(msg, timeout=1.0)
+
+    def genuine(self, name: str, values: dict) -> None:
+        self._last[name] = msg = self.encoder.encode(name, values)
+        self._send(msg)
+
+    def tick(self, tick: int, timing: str = "LOCKSTEP", faults: tuple[str, ...] = ()) -> None:
+        """One tick of the plant: its measurements, ``faults``, then its status."""
+        a, b = measurements(tick)
+        self.genuine("PlantMeasA", a)
+        self.genuine("PlantMeasB", b)
+        for fault in faults:
+            if fault != "status_replay":
+                self.inject(fault, tick)
+        self.genuine("PlantStatus", {"PlantMode": MODE_CONTROLLER, "Faults": 0, "Tick": tick,
+                                     "TimingMode": TIMING_MODES[timing]})
+        if "status_replay" in faults:
+            self.inject("status_replay", tick)
+
+    def done(self, tick: int) -> None:
+        """PlantStatus DONE: the run is over, the controller stops by itself."""
+        self.genuine("PlantStatus", {"PlantMode": MODE_DONE, "Faults": 0, "Tick": tick,
+                                     "TimingMode": TIMING_MODES["REALTIME"]})
+
+    def inject(self, fault: str, tick: int) -> None:
+        """One faulty frame that, were it accepted, would change ``tick``'s command."""
+        a, _ = measurements(tick)
+        last_a = self._last["PlantMeasA"]
+        next_counter = (last_a.data[1] + 1) & 0xF  # what the next genuine frame will carry
+        wrong = dict(a, U_w=a["U_w"] + 5.0)
+        if fault == "bad_crc":
+            msg = Encoder().encode("PlantMeasA", wrong, counter=next_counter)
+            msg.data[0] ^= 0x5A
+        elif fault == "replay":  # a copy of the tick's PlantMeasA: its counter repeats
+            msg = can.Message(arbitration_id=last_a.arbitration_id, data=bytes(last_a.data),
+                              is_extended_id=False)
+        elif fault == "status_replay":  # the tick's PlantStatus once more: never a second step
+            last = self._last["PlantStatus"]
+            msg = can.Message(arbitration_id=last.arbitration_id, data=bytes(last.data),
+                              is_extended_id=False)
+        elif fault == "out_of_range":  # above the DBC maximum, with a valid CRC and counter
+            too_fast = dict(a, U_w=signal_range("PlantMeasA", "U_w")[1] + 50.0)
+            msg = Encoder().encode("PlantMeasA", too_fast, counter=next_counter, strict=False)
+        elif fault == "bad_dlc":
+            good = Encoder().encode("PlantMeasA", wrong, counter=next_counter)
+            msg = can.Message(arbitration_id=good.arbitration_id, data=bytes(good.data[:7]),
+                              is_extended_id=False)
+        elif fault == "unknown_id":
+            msg = can.Message(arbitration_id=UNKNOWN_ID, data=bytes(8), is_extended_id=False)
+        else:
+            raise ValueError(f"unknown fault {fault!r}")
+        self._send(msg)
+
+    def wait_for(self, condition, timeout_s: float = ANSWER_TIMEOUT_S) -> None:
+        with self.answers.arrived:
+            if not self.answers.arrived.wait_for(lambda: condition(self.answers), timeout_s):
+                raise AssertionError(f"no answer within {timeout_s} s: "
+                                     f"{self.answers.commands[-3:]}")
+
+
+class ControllerUnderTest:
+    """A controller node on a bus, running the kw2 law: started, stopped, and its report."""
+
+    #: whether the bus delivers frames of unknown ids to the node (SocketCAN's kernel filters
+    #: drop them before the node; python-can's virtual bus does not filter)
+    hears_unknown_ids: bool
+
+    def start(self) -> None:
+        raise NotImplementedError
+
+    def stop(self) -> dict:
+        """Stop the node; its report (the ``nodes`` entry of ``bench run --json``)."""
+        raise NotImplementedError
+
+
+class ControllerFaultSuite:
+    """The fault tests. A subclass provides the fixtures ``bus`` (the :class:`BusConfig`) and
+    ``controller`` (a callable that builds and starts a new :class:`ControllerUnderTest` on it)."""
+
+    @staticmethod
+    def started(node: ControllerUnderTest) -> ControllerUnderTest:
+        node.start()
+        return node
+
+    @pytest.fixture
+    def plant(self, bus: BusConfig) -> Iterator[ScriptedPlant]:
+        plant = ScriptedPlant(bus)
+        yield plant
+        plant.close()
+
+    def lockstep_run(self, controller, plant: ScriptedPlant,
+                     plan: dict) -> tuple[ControllerUnderTest, dict, list]:
+        """``TICKS`` lockstep ticks with the faults of ``plan``: the node, its report, and its
+        commands."""
+        node = controller()
+        try:
+            for k in range(TICKS):
+                plant.tick(k, faults=plan.get(k, ()))
+                plant.wait_for(lambda ans, k=k: any(t == k for t, _ in ans.commands))
+            time.sleep(0.05)  # a late, wrong second answer would arrive by now
+        finally:
+            report = node.stop()
+        return node, report, list(plant.answers.commands)
+
+    def test_faulty_frames_are_counted_by_reason_and_never_change_a_command(
+            self, controller, bus: BusConfig) -> None:
+        clean_plant = ScriptedPlant(bus)
+        try:
+            _, clean, clean_commands = self.lockstep_run(controller, clean_plant, {})
+        finally:
+            clean_plant.close()
+        faulted_plant = ScriptedPlant(bus)
+        try:
+            node, report, commands = self.lockstep_run(controller, faulted_plant, FAULT_PLAN)
+        finally:
+            faulted_plant.close()
+        assert clean["frames_rejected"] == 0 and clean["steps"] == TICKS
+        # one command per tick, in order, equal to the clean run's to the last bit
+        assert [t for t, _ in commands] == list(range(TICKS))
+        assert commands == clean_commands
+        expected = {reason: 0 for reason in REASON.values()}
+        for faults in FAULT_PLAN.values():
+            for fault in faults:
+                expected[REASON[fault]] += 1
+        if not node.hears_unknown_ids:
+            expected["unknown_id"] = 0
+        assert report["frames_rejected_by_reason"] == expected
+        assert report["frames_rejected"] == sum(expected.values())
+        assert report["steps"] == TICKS and report["incomplete_ticks"] == 0
+        assert report["held_commands"] == 0 and report["stale_events"] == 0
+
+    def test_stale_measurements_hold_the_last_command_and_flag_it_until_the_plant_is_back(
+            self, controller, plant: ScriptedPlant) -> None:
+        node = controller()
+        try:
+            for k in range(5):  # a realtime plant, every 10 ms
+                plant.tick(k, timing="REALTIME")
+                plant.wait_for(lambda ans, k=k: any(t == k for t, _ in ans.commands))
+                time.sleep(0.01)
+            time.sleep(SILENCE_S)  # silent for 10 x STALE_S
+            held = list(plant.answers.commands)
+            stale_statuses = list(plant.answers.statuses)
+            for k in range(5, 11):  # back: steps 6..11, and the status of step 11
+                plant.tick(k, timing="REALTIME")
+                plant.wait_for(lambda ans, k=k: any(t == k for t, _ in ans.commands))
+            plant.wait_for(lambda ans: any(not s["Health"] & (H_MEAS_STALE | H_HOLDING)
+                                           for s in ans.statuses[len(stale_statuses):]))
+            plant.done(11)  # before it could go stale again
+        finally:
+            report = node.stop()
+        answered_4 = [i for t, i in held if t == 4]
+        assert len(answered_4) > 5  # the answer to tick 4, then repeats of it while stale
+        assert len(set(answered_4)) == 1
+        assert any(s["Health"] & H_MEAS_STALE and s["Health"] & H_HOLDING for s in stale_statuses)
+        assert report["stale_events"] == 1 and report["held_commands"] >= 5
+        assert report["steps"] == 11 and report["frames_rejected"] == 0
+
+
+class PythonController(ControllerUnderTest):
+    """controller.node.ControllerNode with kw2, in a thread of this process."""
+
+    def __init__(self, bus: BusConfig):
+        params = PlantParams()
+        self.hears_unknown_ids = bus.interface != "socketcan"
+        self.node = ControllerNode(bus, ControllerRuntime(kw2_policy(params), params),
+                                   stale_s=STALE_S)
+        self._report: dict = {}
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        self._report = self.node.run()
+
+    def start(self) -> None:
+        self._thread.start()
+        assert self.node.started.wait(10.0), "the Python controller node did not start"
+
+    def stop(self) -> dict:
+        self.node.stop()
+        self._thread.join(10.0)
+        return self._report
+
+
+class CController(ControllerUnderTest):
+    """The C controller node (controller/c/) with kw2, as its own process on SocketCAN."""
+
+    hears_unknown_ids = False  # its raw socket has kernel filters
+
+    def __init__(self, program: str, channel: str):
+        self.argv = [program, "--channel", channel, "--policy", "kw2"]
+        self.proc: subprocess.Popen | None = None
+
+    def start(self) -> None:
+        self.proc = subprocess.Popen(self.argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.DEVNULL, text=True)
+        line = self.proc.stdout.readline()
+        assert line.strip() == "READY", f"the C node said {line!r}"
+
+    def stop(self) -> dict:
+        out, _ = self.proc.communicate("STOP\n", timeout=10.0)
+        reports = [ln for ln in out.splitlines() if ln.startswith("REPORT ")]
+        assert self.proc.returncode == 0 and reports, f"C node exit {self.proc.returncode}: {out}"
+        return json.loads(reports[-1][len("REPORT "):])
