@@ -41,7 +41,7 @@ import foxglove
 from foxglove import Channel, Context, Schema
 
 from bench.live_address import url
-from dbc.bus import BusConfig, grow_receive_buffer
+from dbc.bus import BusConfig, drain, grow_receive_buffer
 from dbc.database import database
 from dbc.errors import SpecError
 from dbc.mcap_format import DecodeFailure, FrameDecoder, message_schema, timestamp_ns, topic_for
@@ -190,15 +190,14 @@ class LiveNode(Node):
     def _drain(self) -> None:
         """Every queued frame: keep the latest per ID, and the last PlantMeasA/B pair (the plant
         sends A then B each tick)."""
-        bus, latest, id_a, id_b = self._bus, self._latest, self._id_a, self._id_b
-        n = 0
-        while (msg := bus.recv(0.0)) is not None:
-            n += 1
+        latest, id_a, id_b = self._latest, self._id_a, self._id_b
+        frames = drain(self._bus)
+        for msg in frames:
             key = (msg.arbitration_id, msg.is_extended_id)
             if key[0] == id_b and not key[1]:
                 self._pair = (latest.get((id_a, False)), msg)
             latest[key] = msg
-        self.decoder.received += n
+        self.decoder.received += len(frames)
 
     def _decode(self, msg: can.Message,
                 only_if_watched: bool = False) -> tuple[str, dict[str, Any]] | None:

@@ -111,6 +111,28 @@ class LightCopyVirtualBus(VirtualBus):
         if not all_sent:
             raise can.CanOperationError("Could not send message to one or more recipients")
 
+    def drain(self) -> list[can.Message]:
+        """Every message queued for this Bus, oldest first, taken at once under the queue's lock
+        (a listener that reads in rounds: one lock instead of one ``recv`` per frame)."""
+        self._check_if_open()
+        q = self.queue
+        with q.mutex:
+            taken = list(q.queue)
+            q.queue.clear()
+            q.not_full.notify_all()
+        return taken
+
+
+def drain(bus: can.BusABC) -> list[can.Message]:
+    """Every message queued on ``bus`` now, without waiting: :meth:`LightCopyVirtualBus.drain`,
+    else ``recv(0)`` until it returns None (SocketCAN: the socket's kernel queue)."""
+    if isinstance(bus, LightCopyVirtualBus):
+        return bus.drain()
+    taken = []
+    while (msg := bus.recv(0.0)) is not None:
+        taken.append(msg)
+    return taken
+
 
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux: SO_RCVBUF past rmem_max (root)
 

@@ -11,10 +11,12 @@ import can
 import cantools
 import numpy as np
 import pytest
+from can.interfaces.virtual import VirtualBus
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dbc.auth import ParamKey
+from dbc.bus import LightCopyVirtualBus, drain
 from dbc.codec import MAX_LOST, REJECT_REASONS, Decoder, Encoder
 from dbc.database import DBC_PATH, PARAM_MESSAGES, cycle_time_s, database
 from dbc.paramblock import BLOCK_REJECT_REASONS, ParamAssembler, param_block_frames
@@ -233,3 +235,23 @@ def test_param_block_without_a_key_ignores_freshness_and_tag():
     assert names == ["ParamHeader", "ParamFresh"] + ["ParamData"] * 14 + ["ParamAuth"]
     asm = ParamAssembler()
     assert _feed(frames, asm).version == 9 and not asm.rejects
+
+
+def test_the_virtual_bus_copies_each_frame_per_receiver_and_drain_takes_them_in_order():
+    channel = "test-drain"
+    sender, light, plain = (LightCopyVirtualBus(channel=channel),
+                            LightCopyVirtualBus(channel=channel), VirtualBus(channel=channel))
+    try:
+        sent = [can.Message(arbitration_id=0x100 + k, data=bytes([k] * 8), is_extended_id=False)
+                for k in range(5)]
+        for msg in sent:
+            sender.send(msg)
+        for receiver in (light, plain):  # drain(): one lock on the bench's bus, recv(0) on others
+            got = drain(receiver)
+            assert [m.arbitration_id for m in got] == [m.arbitration_id for m in sent]
+            assert all(g.data == s.data and g.data is not s.data and g.is_rx
+                       for g, s in zip(got, sent))
+            assert drain(receiver) == []
+    finally:
+        for bus in (sender, light, plain):
+            bus.shutdown()
