@@ -13,9 +13,10 @@ import math
 import numpy as np
 from numba import njit
 
+from controller.actor_kernel import actor_step
 from controller.mpc_kernel import mpc_step
 
-KIND_KW2, KIND_MPPT, KIND_RBF, KIND_RBF_RICH, KIND_TABLE, KIND_MPC = range(6)
+KIND_KW2, KIND_MPPT, KIND_RBF, KIND_RBF_RICH, KIND_TABLE, KIND_MPC, KIND_ACTOR = range(7)
 
 # kw2: prm = [i_max, K, b_fr, K_t]
 # mppt: prm = [i_max, dI, ticks_per_period, omega_cut_in]; st = [i_ref, dir, p_sum, n, p_prev, has_prev]
@@ -29,6 +30,7 @@ RBF_W0 = RBF_M0 + 30
 # table: prm = [i_max, n_ticks, omega_min, d_omega, n_omega, table (n_ticks x n_omega)]
 TAB_T0 = 5
 # mpc: prm and st as controller/mpc_kernel.py lays them out
+# actor (DDPG): prm as controller/actor_kernel.py lays it out; no state
 
 
 @njit(cache=True, inline="always")
@@ -121,6 +123,8 @@ def policy_step(kind: int, prm: np.ndarray, st: np.ndarray, tick: int, z: np.nda
         out = rbf_output(prm, est, True)
     elif kind == KIND_MPC:
         out = mpc_step(prm, st, tick, z, est)
+    elif kind == KIND_ACTOR:
+        out = actor_step(prm, est)
     else:
         out = _table(prm, tick, z[1])
     return _clip(out, prm[0])

@@ -1,5 +1,5 @@
 """Controller specs of the command line (docs/cli.md): kw2 | kw2:twin=TWIN.json | mppt1 | mppt2 |
-oracle | mpc[:KEY=V,...] | rlmcmc | rbf:PATH.json. The oracle needs the whole wind in advance, so
+oracle | mpc[:KEY=V,...] | rlmcmc | rbf:PATH.json | ddpg | ddpg:ACTOR.json. The oracle needs the whole wind in advance, so
 a spec resolves to a :class:`ControllerSpec` whose ``bind`` builds the policy for one run."""
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.actor import actor_policy, load_actor, shipped_actor_path
 from controller.mpc import mpc_policy, parse_mpc
 from controller.oracle import oracle_policy
 from controller.policies import Policy, kw2_policy, mppt_policy, rbf_policy
@@ -18,7 +19,9 @@ from dbc.errors import SpecError
 from plant_emulator.params import PlantParams
 
 KW2_TWIN = "kw2:twin="
-KNOWN = "kw2, kw2:twin=TWIN.json, mppt1, mppt2, oracle, mpc[:KEY=V,...], rlmcmc, rbf:PATH.json"
+KNOWN = ("kw2, kw2:twin=TWIN.json, mppt1, mppt2, oracle, mpc[:KEY=V,...], rlmcmc, rbf:PATH.json, "
+         "ddpg, ddpg:ACTOR.json")
+DDPG_FILE = "ddpg:"
 
 
 @dataclass(frozen=True)
@@ -54,6 +57,9 @@ class ControllerSpec:
             return oracle_policy(wind, plant)
         if name == "mpc":
             return mpc_policy(parse_mpc(self.spec), plant)
+        if name == "ddpg":
+            path = shipped_actor_path() if self.spec == "ddpg" else Path(self.spec[len(DDPG_FILE):])
+            return actor_policy(path, plant)
         path = shipped_theta_path() if name == "rlmcmc" else Path(self.spec[4:])
         theta, doc = load_theta(path)
         return rbf_policy(theta, plant, version=int(doc.get("version", 0)),
@@ -70,6 +76,12 @@ def parse_controller(spec: str) -> ControllerSpec:
         return ControllerSpec(spec)
     if spec == "rlmcmc":
         load_theta(shipped_theta_path())
+        return ControllerSpec(spec)
+    if spec == "ddpg":
+        load_actor(shipped_actor_path())
+        return ControllerSpec(spec)
+    if spec.startswith(DDPG_FILE) and len(spec) > len(DDPG_FILE):
+        load_actor(spec[len(DDPG_FILE):])
         return ControllerSpec(spec)
     if spec.startswith("rbf:") and len(spec) > 4:
         load_theta(spec[4:])

@@ -114,10 +114,10 @@ class Output:
 
 def spec_files(*specs: str | None) -> list[str]:
     """The files a wind or controller spec reads (``file:PATH.csv``, ``rbf:PATH.json``,
-    ``kw2:twin=PATH.json``, ``c:rbf:PATH.json``)."""
+    ``kw2:twin=PATH.json``, ``c:rbf:PATH.json``, ``ddpg:PATH.json``)."""
     files = []
     for spec in specs:
-        for prefix in ("file:", "rbf:", "kw2:twin=", "c:rbf:"):
+        for prefix in ("file:", "rbf:", "kw2:twin=", "c:rbf:", "ddpg:"):
             if spec and spec.startswith(prefix) and len(spec) > len(prefix):
                 files.append(spec[len(prefix):])
     return files

@@ -1,14 +1,18 @@
-"""`bench train`: the RL-MCMC training stages (pseudo-marginal MH over the RBF policy weights).
+"""`bench train`: the RL-MCMC training stages (pseudo-marginal MH over the RBF policy weights),
+or with --algo ddpg the paper's DDPG baseline (stable-baselines3 on the VAWT-v0 env).
 
     bench train --stage 1|2|3|all [--iterations N] [--chains K] [--seed N] [--out DIR]
                 [--policy paper|rich] [--reward paper|energy] [--adaptive] [--step S] [--q Q]
                 [--init THETA.json] [--noise on|off] [--ship]
+    bench train --algo ddpg [--episodes N] [--episode-seconds S] [--seed N] [--out DIR]
+                [--reward energy|paper] [--ship]
 
 Stage 1: step 8 m/s, 150 s, from theta_S0. Stage 2: sine 10 + 2 sin(0.2 t), 150 s, from theta_S1
 (this run's, else --init, else DIR/theta_S1.json, else the shipped one). Stage 3: site adaptation
 from theta_S2 on training winds (Dryden and Kaimal seeds >= 1000). Writes DIR/theta_S<k>.json,
 chains_S<k>.npz, diagnostics_S<k>.json and trace_S<k>.png; --ship also copies the theta files to
-controller/data/ (what `--controller rlmcmc` uses).
+controller/data/ (what `--controller rlmcmc` uses). --algo ddpg writes DIR/ddpg_actor.json and
+ddpg_training.json; --ship copies the actor to controller/data/ (`--controller ddpg`); docs/ddpg.md.
 """
 
 from __future__ import annotations
@@ -25,21 +29,34 @@ from bench.commands.common import (
 )
 
 STAGE_FILES = ("theta_S{k}.json", "chains_S{k}.npz", "diagnostics_S{k}.json", "trace_S{k}.png")
+DDPG_FILES = ("ddpg_actor.json", "ddpg_training.json")
+ALGOS = ("rlmcmc", "ddpg")
+# options of the RL-MCMC stages only (None unless given): refused with --algo ddpg
+RLMCMC_ONLY = ("stage", "iterations", "policy", "q", "step", "wind", "duration", "init",
+               "processes")
 
 
 def add_subparser(subparsers) -> None:
     p = subparsers.add_parser("train", help="RL-MCMC training stages (S1, S2, S3 site adaptation)",
                               description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--stage", required=True, choices=["1", "2", "3", "all"])
+    p.add_argument("--algo", choices=ALGOS, default="rlmcmc",
+                   help="rlmcmc (default): the MH stages; ddpg: the paper's DDPG baseline")
+    p.add_argument("--stage", choices=["1", "2", "3", "all"], default=None,
+                   help="RL-MCMC stage(s), required with --algo rlmcmc")
+    p.add_argument("--episodes", type=positive_int, default=None,
+                   help="--algo ddpg: training episodes (default 300, the paper's)")
+    p.add_argument("--episode-seconds", type=positive_seconds, default=None,
+                   help="--algo ddpg: episode length [s] (default 10)")
     p.add_argument("--iterations", type=int, default=None,
                    help="MH iterations per chain (default 400 for S1/S2, 300 for S3)")
     p.add_argument("--chains", type=int, default=2, help="parallel chains (default 2)")
     p.add_argument("--seed", type=seed_number, default=1)
     p.add_argument("--out", default="out/train", help="output directory (default out/train)")
-    p.add_argument("--policy", choices=["paper", "rich"], default="paper",
+    p.add_argument("--policy", choices=["paper", "rich"], default=None,
                    help="paper: 12 parameters; rich: a weight per node and input (42)")
-    p.add_argument("--reward", choices=["paper", "energy"], default="paper")
+    p.add_argument("--reward", choices=["paper", "energy"], default=None,
+                   help="default paper (rlmcmc), energy (ddpg)")
     p.add_argument("--q", type=float, default=None,
                    help="reward weight (default 1e5 paper, 2000 energy)")
     p.add_argument("--step", type=float, default=None,
@@ -63,6 +80,67 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args) -> int:
+    from dbc.errors import SpecError
+
+    if args.algo == "ddpg":
+        return run_ddpg(args)
+    for name in ("episodes", "episode_seconds"):
+        if getattr(args, name) is not None:
+            raise SpecError(f"--{name.replace('_', '-')} is an option of --algo ddpg")
+    if args.stage is None:
+        raise SpecError("--stage is required with --algo rlmcmc (1, 2, 3 or all)")
+    args.policy = args.policy or "paper"
+    args.reward = args.reward or "paper"
+    return run_rlmcmc(args)
+
+
+def run_ddpg(args) -> int:
+    """`bench train --algo ddpg`: train, write DIR/ddpg_actor.json (and --ship it)."""
+    import shutil
+    from pathlib import Path
+
+    from controller.actor import SHIPPED_ACTOR
+    from dbc.errors import SpecError
+
+    given = [n for n in RLMCMC_ONLY if getattr(args, n) is not None]
+    given += ["chains"] * (args.chains != 2) + ["adaptive"] * args.adaptive
+    given += ["rehearse"] * args.rehearse + ["noise"] * (args.noise != "on")
+    if given:
+        raise SpecError(f"--{given[0].replace('_', '-')} is an option of --algo rlmcmc, not ddpg")
+    from learner.ddpg import DdpgConfig, train_ddpg
+
+    out = Path(args.out)
+    outputs = [Output("--out", out, "dir", writes=DDPG_FILES)]
+    if args.ship:
+        outputs.append(Output("--ship", SHIPPED_ACTOR.parent, "dir", writes=DDPG_FILES[:1]))
+    cfg = DdpgConfig(seed=args.seed, reward=args.reward or "energy",
+                     progress=not args.no_progress, command="bench train " + _ddpg_argv(args))
+    cfg.episodes = args.episodes or cfg.episodes
+    cfg.episode_s = args.episode_seconds or cfg.episode_s
+    with writing(outputs):
+        doc = train_ddpg(cfg, out)
+        if args.ship:
+            shutil.copyfile(out / DDPG_FILES[0], SHIPPED_ACTOR)
+    print(f"ddpg: {doc['episodes']} episodes, {doc['env_steps']} env steps in "
+          f"{doc['wall_s']:.0f} s ({doc['env_steps_per_s']:.0f} steps/s); selected episode "
+          f"{doc['selected_episode']} (validation efficiency_elec {doc['validation_score']:.4f})"
+          f" -> {out / DDPG_FILES[0]}" + (f", shipped to {SHIPPED_ACTOR}" if args.ship else ""))
+    return 0
+
+
+def _ddpg_argv(args) -> str:
+    parts = ["--algo ddpg"]
+    if args.episodes is not None:
+        parts.append(f"--episodes {args.episodes}")
+    if args.episode_seconds is not None:
+        parts.append(f"--episode-seconds {args.episode_seconds:g}")
+    parts += [f"--seed {args.seed}", f"--out {args.out}"]
+    if args.reward is not None:
+        parts.append(f"--reward {args.reward}")
+    return " ".join(parts + ["--ship"] * args.ship)
+
+
+def run_rlmcmc(args) -> int:
     from pathlib import Path
 
     from controller.thetas import DATA_DIR, load_theta

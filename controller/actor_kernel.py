@@ -1,0 +1,62 @@
+"""The DDPG actor's kernel: a small multilayer perceptron evaluated with numba, no torch.
+
+The actor trained by ``bench train --algo ddpg`` (docs/ddpg.md) maps the estimator's six outputs
+(U_w [m/s], dU_w/dt [m/s^2], I_L [A], V_L [V], omega_r [rad/s], d omega_r/dt [rad/s^2]) to
+I_L_ref [A]:
+
+    x = (est - offset) * scale                       (the Gymnasium env's observation)
+    h_0 = x,  h_l = relu(W_l h_(l-1) + b_l)           (hidden layers)
+    a = tanh(W_L h_(L-1) + b_L)  in [-1, 1]          (the normalised action)
+    I_L_ref = (a + 1) / 2 * I_max
+
+Layout of ``prm`` (built by controller/actor.py from an actor file):
+
+    [i_max [A], n_lin (linear layers, hidden + output), sizes s_0 .. s_n_lin (s_0 = 6 inputs,
+     s_n_lin = 1 output), offset (s_0), scale (s_0), then per layer W_l (s_l x s_(l-1),
+     row-major: one row per output) and b_l (s_l)]
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+ACT_IMAX, ACT_NLIN, ACT_SIZE0 = range(3)
+
+
+@njit(cache=True)
+def actor_output(prm: np.ndarray, est: np.ndarray) -> float:
+    """The normalised action a = tanh(...) in [-1, 1] of the MLP in ``prm`` at ``est``."""
+    n_lin = int(prm[ACT_NLIN])
+    width = 0
+    for k in range(n_lin + 1):
+        width = max(width, int(prm[ACT_SIZE0 + k]))
+    h = np.zeros(width)
+    g = np.zeros(width)
+    n_in = int(prm[ACT_SIZE0])
+    pos = ACT_SIZE0 + n_lin + 1
+    for j in range(n_in):
+        h[j] = (est[j] - prm[pos + j]) * prm[pos + n_in + j]
+    pos += 2 * n_in
+    for layer in range(n_lin):
+        n_out = int(prm[ACT_SIZE0 + layer + 1])
+        bias = pos + n_out * n_in
+        for i in range(n_out):
+            s = prm[bias + i]
+            row = pos + i * n_in
+            for j in range(n_in):
+                s += prm[row + j] * h[j]
+            g[i] = s if layer == n_lin - 1 or s > 0.0 else 0.0
+        pos = bias + n_out
+        for i in range(n_out):
+            h[i] = g[i]
+        n_in = n_out
+    return math.tanh(h[0])
+
+
+@njit(cache=True)
+def actor_step(prm: np.ndarray, est: np.ndarray) -> float:
+    """I_L_ref [A] = (a + 1) / 2 * I_max (policy_step clips it to [0, I_max])."""
+    return 0.5 * (actor_output(prm, est) + 1.0) * prm[ACT_IMAX]
