@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 import can
 import pytest
 
+from bench.orchestration.nodes import make_plant_node
+from bench.orchestration.spec import BenchSpec
 from controller.node import ControllerNode
 from controller.policies import kw2_policy
 from controller.runtime import ControllerRuntime
@@ -47,6 +49,9 @@ ANSWER_TIMEOUT_S = 10.0     # the wait for one command (a Python node under qemu
 STALE_S = 0.05              # docs/bus.md: no complete tick for 50 ms -> hold and flag
 SILENCE_S = 0.5             # the plant's silence in the stale test (10 x STALE_S)
 UNKNOWN_ID = 0x7E5          # in no message of the DBC
+KILL_TICK = 30              # the kill test: the controller dies as the plant begins this tick
+KILL_RUN_S = 0.6            # ... of a 60-tick run
+SAFE_AFTER_TICKS = 10       # docs/bus.md: 10 silent periods (100 ms), then the plant's safe law
 # tick -> the faulty frames sent between its measurements and its status
 FAULT_PLAN = {5: ("bad_crc",), 8: ("replay",), 11: ("out_of_range",) * 2, 14: ("bad_dlc",),
               17: ("unknown_id",) * 3, 20: ("bad_crc", "replay", "status_replay"),
@@ -176,7 +181,12 @@ class ControllerUnderTest:
         raise NotImplementedError
 
     def stop(self) -> dict:
-        """Stop the node; its report (the ``nodes`` entry of ``bench run --json``)."""
+        """Stop the node; its report (the ``nodes`` entry of ``bench run --json``), or {} for a
+        node that was killed and took its report with it."""
+        raise NotImplementedError
+
+    def kill(self) -> None:
+        """Die at once, answering nothing more (returns once the node is gone)."""
         raise NotImplementedError
 
 
@@ -263,6 +273,37 @@ class ControllerFaultSuite:
         assert report["steps"] == 11 and report["frames_rejected"] == 0
 
 
+    def test_a_killed_controller_leaves_the_plant_in_its_safe_law(
+            self, controller, bus: BusConfig) -> None:
+        """The plant emulator itself (a thread of this process) in lockstep; the controller dies
+        as the plant begins KILL_TICK (its answers to every earlier tick are in)."""
+        timeout_s = 0.25 if bus.interface == "virtual" else 1.0  # per silent tick
+        spec = BenchSpec("step:10", "kw2", KILL_RUN_S, seed=1, lockstep_timeout_s=timeout_s,
+                         safe_wait_s=0.002)
+        node = controller()
+
+        def kill_at(tick: int) -> None:
+            if tick == KILL_TICK:
+                node.kill()
+
+        plant = make_plant_node(spec, bus, tick_hook=kill_at)
+        try:
+            report = plant.run()
+        finally:
+            node.stop()
+        ticks = round(KILL_RUN_S / spec.plant_params().dt_control_s)
+        first_safe = KILL_TICK + SAFE_AFTER_TICKS - 1  # the 10th silent period
+        assert report["ticks"] == ticks  # the run completes
+        assert report["applied_ticks"] == KILL_TICK
+        assert report["last_command_tick"] == KILL_TICK - 1
+        assert report["first_safe_tick"] == first_safe and report["safe_law_entries"] == 1
+        assert report["safe_law_ticks"] == ticks - first_safe
+        # every tick from the kill on timed out: 9 waits of the full timeout, then the safe law
+        assert report["timeout_spans"] == [[KILL_TICK, ticks - KILL_TICK]]
+        assert "command_timeout" in report["metrics"]["faults"]
+        assert report["metrics"]["max_current_A"] <= spec.plant_params().i_max_a + 1e-9
+
+
 class PythonController(ControllerUnderTest):
     """controller.node.ControllerNode with kw2, in a thread of this process."""
 
@@ -286,6 +327,10 @@ class PythonController(ControllerUnderTest):
         self._thread.join(10.0)
         return self._report
 
+    def kill(self) -> None:
+        self.node.kill()
+        self._thread.join(10.0)
+
 
 class CController(ControllerUnderTest):
     """The C controller node (controller/c/) with kw2, as its own process on SocketCAN."""
@@ -302,7 +347,13 @@ class CController(ControllerUnderTest):
         line = self.proc.stdout.readline()
         assert line.strip() == "READY", f"the C node said {line!r}"
 
+    def kill(self) -> None:
+        self.proc.kill()  # SIGKILL
+        self.proc.wait(10.0)
+
     def stop(self) -> dict:
+        if self.proc.returncode == -9:  # killed: no report
+            return {}
         out, _ = self.proc.communicate("STOP\n", timeout=10.0)
         reports = [ln for ln in out.splitlines() if ln.startswith("REPORT ")]
         assert self.proc.returncode == 0 and reports, f"C node exit {self.proc.returncode}: {out}"
