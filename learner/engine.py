@@ -86,6 +86,8 @@ class LocalPool:
                             if poll is not None:
                                 poll()
                     yield pair
+                pool.close()   # done: the workers end on their own, no signal needed
+                pool.join()
         finally:
             _SHARED = None
 
