@@ -8,7 +8,7 @@ The paper's hyper-parameters (MATLAB's rlDDPGAgent) and how each maps to SB3's D
 | critic learning rate | 1e-4 | SB3 has one rate for both: :class:`PaperDDPG` sets the critic's |
 | discount | 0.99 | ``gamma`` |
 | exploration noise variance | 0.1 | ``OrnsteinUhlenbeckActionNoise(sigma=0.1, theta=0.15, dt=0.01)`` on the normalised action |
-| variance decay | 1e-4 | :class:`NoiseDecay`: sigma *= 1 - 1e-4 after every env step (MATLAB's rule) |
+| variance decay | 1e-4 | :class:`NoiseDecay`: sigma *= 1 - 1e-4 after every env step (MATLAB's rule), down to ``noise_min`` (MATLAB's VarianceMin, default 0) |
 | episodes | 300 | :class:`EpisodeBudget` stops ``learn`` after 300 episodes |
 | mini-batch | 64 | ``batch_size`` |
 | experience buffer | 1e4 | ``buffer_size`` |
@@ -69,6 +69,7 @@ class DdpgConfig:
     gamma: float = 0.99
     noise_sigma: float = 0.1
     noise_decay: float = 1e-4
+    noise_min: float = 0.0
     noise_theta: float = 0.15
     batch_size: int = 64
     buffer_size: int = 10_000
@@ -95,14 +96,14 @@ class PaperDDPG(DDPG):
 
 
 class NoiseDecay(BaseCallback):
-    """MATLAB's variance decay: after every env step sigma *= 1 - decay."""
+    """MATLAB's variance decay: after every env step sigma *= 1 - decay, kept >= ``floor``."""
 
-    def __init__(self, noise: OrnsteinUhlenbeckActionNoise, decay: float):
+    def __init__(self, noise: OrnsteinUhlenbeckActionNoise, decay: float, floor: float = 0.0):
         super().__init__()
-        self.noise, self.factor = noise, 1.0 - decay
+        self.noise, self.factor, self.floor = noise, 1.0 - decay, floor
 
     def _on_step(self) -> bool:
-        self.noise._sigma = self.noise._sigma * self.factor
+        self.noise._sigma = np.maximum(self.noise._sigma * self.factor, self.floor)
         return True
 
 
@@ -219,7 +220,7 @@ def train_ddpg(cfg: DdpgConfig, out_dir: Path) -> dict:
     budget = EpisodeBudget(cfg, noise)
     t0 = time.perf_counter()
     model.learn(total_timesteps=2 * cfg.episodes * n_ticks,
-                callback=[NoiseDecay(noise, cfg.noise_decay), budget])
+                callback=[NoiseDecay(noise, cfg.noise_decay, cfg.noise_min), budget])
     wall = time.perf_counter() - t0
     score, layers, episode, steps = budget.best
     provenance = {
@@ -245,7 +246,7 @@ def train_ddpg(cfg: DdpgConfig, out_dir: Path) -> dict:
     doc = actor_document(layers, provenance)
     (out_dir / "ddpg_actor.json").write_text(json.dumps(doc) + "\n")
     (out_dir / "ddpg_training.json").write_text(json.dumps(
-        {"episodes": budget.history, "validations": budget.validations, **provenance},
+        {"history": budget.history, "validations": budget.validations, **provenance},
         indent=1) + "\n")
     env.close()
     return doc

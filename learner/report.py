@@ -5,7 +5,8 @@ Sections: (1) step 10 m/s onset, rlmcmc(theta_S2) vs mppt1 vs kw2 vs oracle; (2)
 Dryden realistic wind (seed 1, 600 s): efficiency table with each controller's ratio to the
 oracle; (3) the 10-seed table (seeds 1..10): energy_error_J per seed, mean and SD; (4) S0, S1,
 S2, S3 side by side; (5) held-out winds (Dryden seeds 11..20, gusty Kaimal) vs kw2 and the
-oracle; (6) the paper's numbers beside ours. A learned controller is judged only on winds it
+oracle; (6) the paper's numbers beside ours; (7) with a shipped DDPG actor, its rows and the
+training cost of DDPG and RL-MCMC (docs/ddpg.md). A learned controller is judged only on winds it
 was not trained on (training used step 8, the sine, and random winds with seeds >= 1000).
 """
 
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.actor import SHIPPED_ACTOR
 from controller.policies import THETA_S0
 from controller.thetas import DATA_DIR, load_theta, shipped_stage
 from dbc.errors import SpecError
@@ -87,6 +89,25 @@ class Runner:
         return out
 
 
+def training_cost(theta_dir: Path) -> dict:
+    """Wall time [s] and environment steps (10 ms control periods simulated) of each learner's
+    training: RL-MCMC from the theta files (iterations x chains x winds x ticks per rollout, the
+    selection's rollouts not counted), DDPG from the shipped actor's provenance."""
+    cost: dict = {}
+    for s in ("S1", "S2", "S3"):
+        p = Path(theta_dir) / f"theta_{s}.json"
+        if p.exists():
+            doc = load_theta(p)[1]
+            ticks = round(doc.get("duration_s", 0) / 0.01)
+            cost[f"rlmcmc {s}"] = {"wall_s": doc.get("wall_s"), "env_steps": doc.get(
+                "iterations", 0) * doc.get("chains", 0) * len(doc.get("winds", [])) * ticks}
+    if SHIPPED_ACTOR.exists():
+        doc = json.loads(SHIPPED_ACTOR.read_text())
+        cost["ddpg"] = {"wall_s": doc.get("wall_s"), "env_steps": doc.get("env_steps"),
+                        "episodes": doc.get("episodes"), "command": doc.get("command")}
+    return cost
+
+
 def _ctrl(name: str, thetas: dict):
     return tuple(thetas[name]) if name in thetas else name
 
@@ -108,6 +129,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
         raise SpecError(f"no theta_S2.json in {theta_dir} (run `bench train --stage all` first)")
     shipped = shipped_stage(thetas)
     thetas["rlmcmc"] = thetas[shipped]
+    ddpg = ["ddpg"] if SHIPPED_ACTOR.exists() else []  # the DDPG baseline's rows
     oracle_ok = oracle != "none"
     runner = Runner(processes, progress, oracle_ok)
     dur = duration_s or (200.0 if quick else 600.0)
@@ -118,7 +140,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
                      "onset_s": onset_s}
 
     # 1. onset at step 10 m/s
-    onset_ctrls = ["S2", "mppt1", "kw2", "oracle"]
+    onset_ctrls = ["S2", "mppt1", "kw2", "oracle"] + ddpg
     cases = [Case("step:10", onset_s, _ctrl(c, thetas), seed_noise, record=True) for c in onset_ctrls]
     res = runner.run(cases, "onset")
     results["onset"] = {("rlmcmc(theta_S2)" if c == "S2" else c): _slim(m)
@@ -128,7 +150,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
 
     # 2 + 3 + 4. Dryden seeds: all controllers and stages
     stage_names = [s for s in ("S0", "S1", "S2", "S3") if s in thetas] + list(extra or {})
-    ctrls = ["rlmcmc", "mppt1", "mppt2", "kw2", "oracle"] + stage_names
+    ctrls = ["rlmcmc", "mppt1", "mppt2", "kw2", "oracle"] + stage_names + ddpg
     oracle_seeds = seeds if (oracle == "all" or (oracle == "auto" and not quick)) else seeds[:1]
     cases, keys = [], []
     for s in seeds:
@@ -136,7 +158,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
             if (c == "oracle" and s not in oracle_seeds) or c == shipped:
                 continue  # the shipped stage is rlmcmc's theta: its rows are copied below
             cases.append(Case(f"dryden:seed={s}", dur, _ctrl(c, thetas), seed_noise,
-                              record=(s == seeds[0] and c in ("rlmcmc", "mppt1", "kw2", "oracle"))))
+                              record=(s == seeds[0] and c in ("rlmcmc", "mppt1", "kw2", "oracle", "ddpg"))))
             keys.append((s, c))
     res = runner.run(cases, "dryden seeds")
     table: dict = {}
@@ -156,7 +178,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
     s1 = seeds[0]
     o1 = table.get("oracle", {}).get(s1)
     dry = {}
-    for c in ["rlmcmc", "mppt1", "kw2", "oracle"]:
+    for c in ["rlmcmc", "mppt1", "kw2", "oracle"] + ddpg:
         m = table[c].get(s1)
         if not ok(m):
             dry[c] = {"error": (m or {}).get("error", "missing")}
@@ -171,7 +193,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
 
     # 10-seed energy error table
     ten = {}
-    for c in ["rlmcmc", "mppt1", "mppt2", "kw2", "oracle"] + stage_names:
+    for c in ["rlmcmc", "mppt1", "mppt2", "kw2", "oracle"] + stage_names + ddpg:
         vals = {s: table[c][s]["energy_error_J"] for s in seeds if ok(table[c].get(s))}
         if vals:
             ten[c] = {"per_seed": {str(s): v for s, v in vals.items()}, **_stats(list(vals.values())),
@@ -186,13 +208,17 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
             table[name][s][k] > table[other][s][k] for s in seeds
             for k in ("efficiency_aero", "efficiency_elec")) for other in ("S0", "mppt1")}
     results["learning_check"] = checks
+    if ddpg:  # the acceptance of docs/ddpg.md: above mppt1 in efficiency_elec on every seed
+        results["ddpg_check"] = {"beats_mppt1_elec_every_seed": all(
+            table["ddpg"][s]["efficiency_elec"] > table["mppt1"][s]["efficiency_elec"]
+            for s in seeds)}
 
     # 5. held-out winds vs kw2 and the oracle
     held = held or ([f"dryden:seed={s}" for s in (range(11, 14) if quick else range(11, 21))]
             + [f"kaimal:mean=8,ti=0.25,seed={s}" for s in (range(1, 3) if quick else range(1, 6))]
             + [f"kaimal:mean=7,ti=0.35,seed={s}" for s in (range(6, 7) if quick else range(6, 11))])
     held_ctrls = [c for c in ("S2", "S3") if c in thetas] + list(extra or {}) + ["kw2", "mppt1",
-                                                                                  "oracle"]
+                                                                                  "oracle"] + ddpg
     oracle_held = set(held if oracle == "all" else [held[0], held[-1]] if (quick or len(held) < 16)
                       else [held[0], held[1], held[2], held[10], held[11], held[15]])
     cases, keys = [], []
@@ -229,6 +255,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
                         "ratio_elec_to_oracle_min": float(np.min(ro))} if ro else {})}
     results["heldout"] = {"winds": held_rows, "summary": summary}
     results["paper"] = PAPER
+    results["training_cost"] = training_cost(theta_dir)
     results["wall_s"] = time.perf_counter() - t_start
     (out / "results.json").write_text(json.dumps(results, indent=1, default=_json_default) + "\n")
     (out / "report.md").write_text(report_markdown.markdown(results, stage_names, held_ctrls))

@@ -67,7 +67,7 @@ def plot_dryden(path, traces):
 
 def plot_ten(path, ten, seeds):
     fig, ax = plt.subplots(figsize=(9, 4))
-    names = [c for c in ("rlmcmc", "mppt1", "mppt2", "kw2", "oracle") if c in ten]
+    names = [c for c in ("rlmcmc", "mppt1", "mppt2", "kw2", "oracle", "ddpg") if c in ten]
     w = 0.8 / max(1, len(names))
     for i, c in enumerate(names):
         xs = [k + i * w for k, s in enumerate(seeds) if str(s) in ten[c]["per_seed"]]

@@ -39,7 +39,7 @@ def markdown(r: dict, stage_names, held_ctrls) -> str:
                  f"{_f(m.get('ratio_elec_to_oracle'))} | {_f(m.get('ratio_aero_to_oracle'))} |")
     ten = r["ten_seeds"]
     seeds = r["seeds"]
-    names = [c for c in ["rlmcmc", "mppt1", "mppt2", "kw2", "oracle"] if c in ten]
+    names = [c for c in ["rlmcmc", "mppt1", "mppt2", "kw2", "oracle", "ddpg"] if c in ten]
     L += ["", f"## 3. {len(seeds)}-seed table: energy_error_J = E* - E_aero [J] (Dryden, seeds "
           f"{seeds[0]}..{seeds[-1]})", "", "![ten](ten_seeds_energy_error.png)", "",
           "| seed | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
@@ -116,5 +116,39 @@ def markdown(r: dict, stage_names, held_ctrls) -> str:
           "normalisation (per-unit s_t, or the energy reward), sensor noise giving a genuinely "
           "pseudo-marginal J-hat, K parallel chains with the best last-50 mean kept, and stage 3 "
           "site adaptation on training winds (seeds >= 1000). See docs/learning.md.",
-          "", f"Wall time: {r['wall_s']:.0f} s.", ""]
+          ""]
+    L += ddpg_section(r)
+    L += [f"Wall time: {r['wall_s']:.0f} s.", ""]
     return "\n".join(L)
+
+
+def ddpg_section(r: dict) -> list[str]:
+    """Section 7: the DDPG baseline's rows beside the others, and the training costs."""
+    ten, cost = r["ten_seeds"], r.get("training_cost", {})
+    if "ddpg" not in ten:
+        return []
+    names = [c for c in ("ddpg", "rlmcmc", "kw2", "mppt1", "oracle") if c in ten]
+    per = r["dryden_seeds"]
+    L = ["## 7. The DDPG baseline (docs/ddpg.md)", "",
+         "efficiency_elec per Dryden seed:", "",
+         "| seed | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    for s in r["seeds"]:
+        L.append(f"| {s} | " + " | ".join(_f(per[c].get(str(s), {}).get("efficiency_elec"))
+                                          for c in names) + " |")
+    L.append("| mean | " + " | ".join(f"{ten[c]['efficiency_elec']['mean']:.4f}" for c in names)
+             + " |")
+    beats = r.get("ddpg_check", {}).get("beats_mppt1_elec_every_seed")
+    L += ["", f"- ddpg beats mppt1 in efficiency_elec on every seed: {'yes' if beats else 'NO'}",
+          "", "| group | mean E_elec/kw2 of ddpg | min | rlmcmc | mean E_elec/oracle of ddpg |",
+          "|---|---|---|---|---|"]
+    for g, rows in r["heldout"]["summary"].items():
+        d, rl = rows.get("ddpg"), rows.get("rlmcmc", rows.get(r["shipped"]))
+        if d:
+            L.append(f"| {g} | {d['ratio_elec_to_kw2_mean']:.4f} | {d['ratio_elec_to_kw2_min']:.4f}"
+                     f" | {_f((rl or {}).get('ratio_elec_to_kw2_mean'))} | "
+                     f"{_f(d.get('ratio_elec_to_oracle_mean'))} |")
+    L += ["", "Training cost (environment steps = 10 ms control periods simulated):", "",
+          "| learner | wall [s] | env steps |", "|---|---|---|"]
+    for name, c in cost.items():
+        L.append(f"| {name} | {_f(c.get('wall_s'), '{:.0f}')} | {c.get('env_steps') or 0:,} |")
+    return L + [""]

@@ -20,6 +20,7 @@ from bench.orchestration.spec import BenchSpec, Fault
 from controller.policies import THETA_S0
 from dbc.bus import resolve_bus
 from learner.simulator import Scenario
+from tests.actor_files import random_actor
 
 ENERGY_KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "energy_error_J", "ke_end_J",
                "max_current_A", "max_voltage_V", "max_omega_rad_s", "efficiency_aero",
@@ -36,6 +37,11 @@ def theta_file(tmp_path):
     path = tmp_path / "theta.json"
     path.write_text(json.dumps({"policy": "rbf-paper", "theta": list(THETA_S0), "version": 3}))
     return path
+
+
+@pytest.fixture
+def actor_file(tmp_path):
+    return random_actor(tmp_path / "actor.json")
 
 
 def offline(spec: BenchSpec) -> dict:
@@ -59,10 +65,11 @@ def assert_same_energies(bus_metrics: dict, ref: dict) -> None:
     ("sine:9,2,0.5", "mppt1", "on"),
     ("dryden:seed=3", "kw2", "off"),
     ("step:9", "rbf", "on"),
+    ("dryden:seed=3", "ddpg", "on"),  # the DDPG actor's numba kernel (docs/ddpg.md)
 ])
-def test_lockstep_equals_offline_and_no_frame_lost_or_double_applied(bus, theta_file, wind,
-                                                                     controller, noise):
-    ctrl = f"rbf:{theta_file}" if controller == "rbf" else controller
+def test_lockstep_equals_offline_and_no_frame_lost_or_double_applied(bus, theta_file, actor_file,
+                                                                     wind, controller, noise):
+    ctrl = {"rbf": f"rbf:{theta_file}", "ddpg": f"ddpg:{actor_file}"}.get(controller, controller)
     spec = BenchSpec(wind, ctrl, 4.0, noise=noise, seed=5)
     result = run_bench(spec, bus)
     assert_same_energies(result, offline(spec))

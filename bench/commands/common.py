@@ -68,7 +68,8 @@ def add_scenario_args(parser: argparse.ArgumentParser, duration_default: float |
                         help="step:10 | sine:10,2,0.2 | dryden:seed=3 | kaimal:mean=8,ti=0.25,seed=1 "
                              "| file:PATH.csv")
     parser.add_argument("--controller", required=True, metavar="SPEC",
-                        help="kw2 | mppt1 | mppt2 | oracle | rlmcmc | rbf:PATH.json")
+                        help="kw2 | mppt1 | mppt2 | oracle | rlmcmc | rbf:PATH.json | ddpg | "
+                             "ddpg:ACTOR.json")
     parser.add_argument("--duration", type=positive_seconds, default=duration_default,
                         required=duration_default is None, metavar="S",
                         help="simulated seconds" + (f" (default {duration_default:g})"

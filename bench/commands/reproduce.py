@@ -18,7 +18,7 @@ from bench.commands.common import Output, positive_int, writing
 REPORT_FILES = ("report.md", "results.json", "onset_step10.png", "dryden_seed1.png",
                 "ten_seeds_energy_error.png")
 STAGES = ("S1", "S2", "S3")
-TAKEN = ("S0", *STAGES, "rlmcmc", "kw2", "mppt1", "mppt2", "oracle")
+TAKEN = ("S0", *STAGES, "rlmcmc", "kw2", "mppt1", "mppt2", "oracle", "ddpg")
 
 
 def add_subparser(subparsers) -> None:

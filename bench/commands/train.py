@@ -48,6 +48,11 @@ def add_subparser(subparsers) -> None:
                    help="--algo ddpg: training episodes (default 300, the paper's)")
     p.add_argument("--episode-seconds", type=positive_seconds, default=None,
                    help="--algo ddpg: episode length [s] (default 10)")
+    p.add_argument("--noise-min", type=float, default=None,
+                   help="--algo ddpg: floor of the decaying OU sigma (MATLAB's VarianceMin, "
+                        "default 0)")
+    p.add_argument("--count-ke", action="store_true",
+                   help="--algo ddpg, energy reward: count the rotor's kinetic energy change too")
     p.add_argument("--iterations", type=int, default=None,
                    help="MH iterations per chain (default 400 for S1/S2, 300 for S3)")
     p.add_argument("--chains", type=int, default=2, help="parallel chains (default 2)")
@@ -84,8 +89,8 @@ def run(args) -> int:
 
     if args.algo == "ddpg":
         return run_ddpg(args)
-    for name in ("episodes", "episode_seconds"):
-        if getattr(args, name) is not None:
+    for name in ("episodes", "episode_seconds", "count_ke", "noise_min"):
+        if getattr(args, name) not in (None, False):
             raise SpecError(f"--{name.replace('_', '-')} is an option of --algo ddpg")
     if args.stage is None:
         raise SpecError("--stage is required with --algo rlmcmc (1, 2, 3 or all)")
@@ -113,10 +118,16 @@ def run_ddpg(args) -> int:
     outputs = [Output("--out", out, "dir", writes=DDPG_FILES)]
     if args.ship:
         outputs.append(Output("--ship", SHIPPED_ACTOR.parent, "dir", writes=DDPG_FILES[:1]))
-    cfg = DdpgConfig(seed=args.seed, reward=args.reward or "energy",
+    if args.count_ke and args.reward == "paper":
+        raise SpecError("--count-ke is an option of the energy reward")
+    cfg = DdpgConfig(seed=args.seed, reward=args.reward or "energy", count_ke=args.count_ke,
                      progress=not args.no_progress, command="bench train " + _ddpg_argv(args))
     cfg.episodes = args.episodes or cfg.episodes
     cfg.episode_s = args.episode_seconds or cfg.episode_s
+    if args.noise_min is not None:
+        if not 0.0 <= args.noise_min <= cfg.noise_sigma:
+            raise SpecError(f"--noise-min must be within 0 .. {cfg.noise_sigma:g}")
+        cfg.noise_min = args.noise_min
     with writing(outputs):
         doc = train_ddpg(cfg, out)
         if args.ship:
@@ -137,6 +148,9 @@ def _ddpg_argv(args) -> str:
     parts += [f"--seed {args.seed}", f"--out {args.out}"]
     if args.reward is not None:
         parts.append(f"--reward {args.reward}")
+    parts += ["--count-ke"] * args.count_ke
+    if args.noise_min is not None:
+        parts.append(f"--noise-min {args.noise_min:g}")
     return " ".join(parts + ["--ship"] * args.ship)
 
 

@@ -1,0 +1,198 @@
+"""The DDPG baseline (docs/ddpg.md): the VAWT-v0 env is the bench's plant, a short seeded SB3
+training runs and is reproducible, the exported actor evaluated by the numba kernel equals the
+torch actor, torch stays out of the controller, and bad input is one line, exit 2.
+
+The bus lockstep identity of ``--controller ddpg:ACTOR.json`` is a row of
+tests/test_bus_run.py ``test_lockstep_equals_offline_and_no_frame_lost_or_double_applied``.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+
+from controller.actor import OBS_OFFSET, OBS_SCALE, layers_policy, load_actor
+from controller.actor_kernel import actor_output
+from controller.kernels import policy_step
+from controller.policies import kw2_policy
+from learner.ddpg import DdpgConfig, actor_layers, make_model, train_ddpg
+from learner.gym_env import ENV_ID, VAWTEnv
+from plant_emulator.params import PlantParams
+from tests.actor_files import random_actor
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_env_is_registered_and_passes_gymnasiums_checker():
+    env = gymnasium.make(ENV_ID, wind="step:9", plant="inertia=1.1", reward="paper",
+                         duration_s=2.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the checker's warnings count as failures
+        check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=3)
+    assert obs.shape == (6,) and obs.dtype == np.float32 and info["wind"] == "step:9"
+    assert env.action_space.shape == (1,) and env.action_space.low[0] == -1.0
+
+
+def test_kw2_through_the_env_gives_bench_simulates_energies(cli):
+    """Same wind, noise seed and policy kernel: the env's energies are simulate's (exact)."""
+    wind, seconds, seed = "dryden:seed=3", 20.0, 5
+    env = gymnasium.make(ENV_ID, wind=wind, duration_s=seconds, noise_seed=seed)
+    core = env.unwrapped
+    policy = kw2_policy(core.plant)
+    st = policy.initial_state()
+    env.reset(seed=0)
+    done, k = False, 0
+    while not done:
+        i_ref = policy_step(policy.kind, policy.prm, st, k, core.measurement, core.estimates)
+        _, _, terminated, truncated, info = env.step(np.array([2.0 * i_ref / core.i_max - 1.0]))
+        done, k = terminated or truncated, k + 1
+    assert truncated and not terminated and k == 2000
+    status, out, _ = cli("simulate", "--wind", wind, "--controller", "kw2", "--duration",
+                         str(seconds), "--seed", str(seed), "--json")
+    ref = json.loads(out)
+    assert status == 0
+    for key in ("energy_elec_J", "energy_aero_J", "energy_star_J", "ke_end_J", "max_omega_rad_s"):
+        assert info["metrics"][key] == pytest.approx(ref[key], rel=1e-3), key
+        assert info["metrics"][key] == ref[key], key  # in fact bit for bit
+
+
+def test_env_steps_at_least_20000_per_second():
+    env = gymnasium.make(ENV_ID, duration_s=600.0)
+    env.reset(seed=1)
+    action = np.array([0.1], dtype=np.float32)
+    env.step(action)
+    best = 0.0
+    for _ in range(3):  # best of three: a loaded machine's stalls are not the env's
+        t0 = time.perf_counter()
+        for _ in range(20_000):
+            env.step(action)
+        best = max(best, 20_000 / (time.perf_counter() - t0))
+    assert best >= 20_000, best
+
+
+def test_protection_trip_terminates_and_training_resets_are_seeded():
+    env = VAWTEnv(wind="step:12", duration_s=5.0, omega0_range=(39.0, 39.5))
+    env.reset(seed=1)
+    for k in range(500):
+        _, _, terminated, truncated, info = env.step(np.array([-1.0]))  # no load: overspeed
+        if terminated:
+            break
+    assert terminated and not truncated and "overspeed" in info["metrics"]["faults"]
+    train = VAWTEnv(duration_s=1.0)
+    first = [train.reset(seed=7)] + [train.reset() for _ in range(2)]
+    again = VAWTEnv(duration_s=1.0)
+    second = [again.reset(seed=7)] + [again.reset() for _ in range(2)]
+    winds = [info["wind"] for _, info in first]
+    assert winds == [info["wind"] for _, info in second] and len(set(winds)) == 3
+    assert all(int(w.rsplit("seed=", 1)[1]) >= 1000 for w in winds)
+    assert all(np.array_equal(a[0], b[0]) for a, b in zip(first, second))
+
+
+def test_a_short_seeded_ddpg_training_is_reproducible(tmp_path):
+    cfg = dict(episodes=3, episode_s=0.5, eval_every=2, progress=False, seed=4)
+    docs = [train_ddpg(DdpgConfig(**cfg), tmp_path / name) for name in ("a", "b")]
+    assert docs[0]["episodes"] == 3 and docs[0]["env_steps"] == 150
+    assert docs[0]["layers"] == docs[1]["layers"]  # same seed, same actor
+    layers, doc = load_actor(tmp_path / "a" / "ddpg_actor.json")
+    assert [w.shape for w, _ in layers] == [(64, 6), (64, 64), (1, 64)]
+    assert doc["seed"] == 4 and doc["hyperparameters"]["critic_lr"] == 1e-4
+    history = json.loads((tmp_path / "a" / "ddpg_training.json").read_text())
+    sigmas = [e["sigma"] for e in history["history"]]
+    assert sigmas[-1] == pytest.approx(0.1 * (1 - 1e-4) ** 150)  # the decay, once per step
+
+
+def test_exported_actor_in_numba_equals_the_torch_actor():
+    env = VAWTEnv(duration_s=1.0)
+    model, _ = make_model(DdpgConfig(seed=2), env)
+    model.actor.mu[-2].bias.data += 0.3  # off the origin, so tanh is not near 0 everywhere
+    layers = actor_layers(model)
+    obs = np.random.default_rng(1).uniform(-1.5, 1.5, (200, 6))
+    with torch.no_grad():
+        want = model.actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()[:, 0]
+    prm = layers_policy(layers).prm
+    est = obs / OBS_SCALE + OBS_OFFSET  # the observations as raw estimator outputs
+    got = np.array([actor_output(prm, e) for e in est])
+    assert np.max(np.abs(got - want)) < 1e-5
+    policy = layers_policy(layers, PlantParams())
+    i_ref = policy_step(policy.kind, policy.prm, policy.initial_state(), 0, np.zeros(4), est[0])
+    assert i_ref == pytest.approx((want[0] + 1.0) / 2.0 * 10.0, abs=1e-4)
+
+
+def test_torch_stays_out_of_the_controller_and_the_bus_nodes(tmp_path):
+    """No module of dbc, plant_emulator, controller or bench/orchestration imports the RL stack,
+    and `bench simulate --controller ddpg:ACTOR.json` runs without torch loaded."""
+    heavy = {"torch", "stable_baselines3", "gymnasium"}
+    for folder in ("dbc", "plant_emulator", "controller", "bench/orchestration"):
+        for path in (ROOT / folder).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                         [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+                assert not {n.split(".")[0] for n in names} & heavy, path
+    actor = random_actor(tmp_path / "actor.json")
+    code = ("import sys; from bench.cli import main; "
+            f"rc = main(['simulate', '--wind', 'step:8', '--controller', 'ddpg:{actor}', "
+            "'--duration', '2', '--json']); "
+            "assert rc == 0 and 'torch' not in sys.modules, sorted(m for m in sys.modules "
+            "if m.startswith('torch'))[:3]")
+    run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert json.loads(run.stdout)["controller"] == "ddpg"
+
+
+@pytest.mark.parametrize("content,needle", [
+    ("{not json", "not JSON"),
+    (json.dumps({"policy": "rbf-paper", "theta": [1.0] * 12, "version": 0}), "not an actor"),
+    ("first layer of 5 inputs", "layer 1 weight has shape 16x5, expected nx6"),
+    ("output of 2 values", "layer 2 weight has shape 2x16, expected 1x16"),
+    ("ragged", "ragged"),
+    ("bias too short", "layer 1 bias has shape 15, expected 16"),
+    ("nan weight", "not a finite number"),
+])
+def test_an_actor_file_that_is_not_one_is_one_line_exit_2(tmp_path, cli, content, needle):
+    path = tmp_path / "actor.json"
+    if content.startswith("{"):
+        path.write_text(content)
+    else:
+        doc = json.loads(random_actor(path, n_in=5 if "5 inputs" in content else 6).read_text())
+        w1, w2 = doc["layers"][0], doc["layers"][1]
+        if "output" in content:
+            w2["weight"] = w2["weight"] * 2
+        elif "ragged" in content:
+            w1["weight"][3] = w1["weight"][3][:4]
+        elif "bias" in content:
+            w1["bias"] = w1["bias"][:15]
+        elif "nan" in content:
+            w1["weight"][0][0] = float("nan")
+        path.write_text(json.dumps(doc))
+    status, out, err = cli("simulate", "--wind", "step:8", "--controller", f"ddpg:{path}",
+                           "--duration", "1")
+    lines = err.strip().splitlines()
+    assert status == 2 and out == "" and len(lines) == 1, err
+    assert "actor file" in lines[0] and needle in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--algo", "td3"], "invalid choice: 'td3'"),
+    (["--algo", "ddpg", "--stage", "1"], "--stage is an option of --algo rlmcmc"),
+    (["--algo", "ddpg", "--episodes", "0"], "--episodes"),
+    (["--episodes", "3"], "--episodes is an option of --algo ddpg"),
+    (["--algo", "ddpg", "--out", "{file}"], "exists and is not a directory"),
+])
+def test_bad_train_input_is_one_line_exit_2(tmp_path, cli, argv, needle):
+    (tmp_path / "file.txt").write_text("x")
+    status, out, err = cli("train", *[a.format(file=tmp_path / "file.txt") for a in argv])
+    lines = err.strip().splitlines()
+    assert status == 2 and len(lines) == 1 and needle in lines[0], err
