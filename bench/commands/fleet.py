@@ -1,0 +1,163 @@
+"""`bench fleet`: a fleet of turbines, each relearned from its own logs (docs/fleet.md).
+
+    bench fleet make --turbines N --out DIR [--seed S] [--minutes M] [engine options]
+    bench fleet relearn DIR [DIR ...] --out OUT [--theta IN.json|rlmcmc] [--heldout-wind SPEC]
+                        [--iterations N] [--chains K] [--seed N] [...] [engine options]
+    bench fleet perf --out DIR [--rollouts N] [--duration S] [--json]
+
+make: N simulated aged turbines, each a bus run with its MCAP log (bench/fleet_make.py).
+relearn: each turbine's twin identified and its theta relearned from its logs as `bench relearn`
+does, scored on held-out winds, a fleet report and theta files for `bench push`
+(bench/fleet.py). perf: the engines' measured costs (bench/fleet_perf.py).
+Engine options: --engine local|ray, --ray-address HOST:PORT, --workers N.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from bench.commands.common import Output, positive_int, positive_number, seed_number, writing
+from bench.commands.engines import add_engine_args, engine_from_args
+
+REPORT_FILES = ("report.md", "report.json", "fleet.png")
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("fleet", help="make or relearn a fleet of turbines",
+                              description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="fleet_verb", metavar="make|relearn|perf",
+                           parser_class=type(p))
+    sub.required = True
+    make = sub.add_parser("make", help="simulated aged turbines' logs from the bus")
+    make.add_argument("--turbines", type=positive_int, required=True, metavar="N")
+    make.add_argument("--out", required=True, metavar="DIR")
+    make.add_argument("--seed", type=seed_number, default=1, help="the fleet's seed (1)")
+    make.add_argument("--minutes", type=positive_number("simulated minutes"), default=10.0,
+                      metavar="M", help="simulated minutes per turbine (default 10)")
+    add_engine_args(make)
+    make.add_argument("--no-progress", action="store_true")
+    make.set_defaults(func=run_make)
+    rel = sub.add_parser("relearn", help="identify and relearn every turbine from its logs")
+    rel.add_argument("dirs", nargs="+", metavar="DIR", help="a turbine's folder of MCAP logs")
+    rel.add_argument("--out", required=True, metavar="OUT", help="report folder")
+    rel.add_argument("--theta", default="rlmcmc", metavar="IN.json|rlmcmc",
+                     help="the theta the turbines run (default rlmcmc)")
+    rel.add_argument("--heldout-wind", action="append", default=None, metavar="SPEC",
+                     help="a held-out wind (repeatable; default dryden:seed=1500)")
+    rel.add_argument("--heldout-duration", type=positive_number("s"), default=600.0,
+                     metavar="S", help="held-out simulated seconds (600)")
+    rel.add_argument("--window", type=positive_number("s"), default=150.0, metavar="S")
+    rel.add_argument("--iterations", type=int, default=300, help="MH iterations per chain")
+    rel.add_argument("--chains", type=int, default=2, help="chains per turbine")
+    rel.add_argument("--seed", type=seed_number, default=1,
+                     help="chain seed (as bench relearn) and held-out noise seed")
+    rel.add_argument("--max-windows", type=positive_int, default=None, metavar="N")
+    add_engine_args(rel)
+    rel.add_argument("--no-progress", action="store_true")
+    rel.add_argument("--json", action="store_true", help="report.json's object on stdout")
+    rel.set_defaults(func=run_relearn)
+
+
+def _engine_words(args: argparse.Namespace) -> list[str]:
+    words = ["--engine", args.engine]
+    for option, value in (("--ray-address", args.ray_address), ("--workers", args.workers)):
+        words += [option, str(value)] if value else []
+    return words
+
+
+def _bar(total: int, desc: str, unit: str, off: bool):
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, disable=off,
+                dynamic_ncols=True)
+
+
+def run_make(args: argparse.Namespace) -> int:
+    import shlex
+    from pathlib import Path
+
+    from bench.fleet_make import draw_turbines, make_fleet
+
+    turbines = draw_turbines(args.turbines, args.seed)
+    out = Path(args.out)
+    command = shlex.join(["bench", "fleet", "make", "--turbines", str(args.turbines), "--out",
+                          args.out, "--seed", str(args.seed), "--minutes", f"{args.minutes:g}",
+                          *_engine_words(args)])
+    files = ["fleet.json", *(t.name for t in turbines)]
+    with writing([Output("--out", out, "dir", writes=tuple(files))]):
+        with engine_from_args(args) as engine:
+            bar = _bar(len(turbines), "fleet make", "turbine", args.no_progress)
+            try:
+                fleet = make_fleet(out, turbines, args.minutes, engine, command=command,
+                                   on_done=lambda doc: bar.update(1))
+            finally:
+                bar.close()
+    for doc in fleet["turbines"]:
+        print(f"fleet make: {doc['name']}: {doc['plant']} on {doc['wind']}, "
+              f"{doc['duration_s']:g} s, E_elec {doc['energy_elec_J']:.0f} J, "
+              f"{doc['command_timeouts']} timeouts -> {doc['log']}")
+    print(f"fleet make: {len(turbines)} turbines in {out} ({fleet['wall_s']:.0f} s); relearn "
+          f"them with `bench fleet relearn {out} --out OUT`")
+    return 0
+
+
+def run_relearn(args: argparse.Namespace) -> int:
+    import json
+    import shlex
+    import sys
+    from pathlib import Path
+
+    from bench.fleet import HELDOUT_WINDS, FleetConfig, relearn_fleet, turbine_folders
+    from bench.fleet_report import judged_on, write_report
+    from learner.engine import LocalPool
+    from learner.relearn import load_input_theta
+    from learner.train import check_mh_settings
+    from plant_emulator.wind import parse_wind
+
+    check_mh_settings(args.iterations, args.chains, None)
+    turbines = turbine_folders(args.dirs)
+    load_input_theta(args.theta)
+    winds = tuple(args.heldout_wind or HELDOUT_WINDS)
+    for wind in winds:
+        parse_wind(wind)
+    out = Path(args.out)
+    command = shlex.join(["bench", "fleet", "relearn", *args.dirs, "--out", args.out,
+                          "--theta", args.theta, *(w for wind in winds
+                                                   for w in ("--heldout-wind", wind)),
+                          "--iterations", str(args.iterations), "--chains", str(args.chains),
+                          "--seed", str(args.seed), *_engine_words(args)])
+    inputs = [log for t in turbines for log in t.logs]
+    if args.theta != "rlmcmc":
+        inputs.append(args.theta)
+    writes = (*REPORT_FILES, *(t.name for t in turbines))
+    with writing([Output("--out", out, "dir", writes=writes)], inputs):
+        with engine_from_args(args) as engine:
+            on_ray = engine.name == "ray"
+            cfg = FleetConfig(out, args.theta, winds, args.heldout_duration, args.seed,
+                              args.window, args.iterations, args.chains, args.max_windows,
+                              args.workers, engine if on_ray else None, command)
+            bar = _bar(len(turbines), "fleet relearn", "turbine", args.no_progress)
+            try:
+                report = relearn_fleet(cfg, turbines, engine if on_ray else LocalPool(1),
+                                       on_done=lambda row: bar.update(1))
+            finally:
+                bar.close()
+    write_report(out, report)
+    if args.json:
+        sys.stdout.write(json.dumps(report) + "\n")
+    else:
+        for row in report["turbines"]:
+            if row["status"] == "skipped":
+                print(f"fleet relearn: {row['name']}: skipped ({row['error']})")
+                continue
+            s = row["heldout"][judged_on(row)]
+            print(f"fleet relearn: {row['name']}: {row['status']}, twin "
+                  + ", ".join(f"{k} {v:.4g}" for k, v in row["knobs"].items())
+                  + f"; held-out ({judged_on(row)}) vs old {s['gain_vs_old']:+.2%}, vs kw2 "
+                    f"{s['gain_vs_kw2']:+.2%}; {row['theta']}")
+        print(f"fleet relearn: {report['relearned']} relearned, {report['kept']} kept, "
+              f"{report['skipped']} skipped; report {out / 'report.md'}")
+    return 0 if report["relearned"] + report["kept"] else 1
