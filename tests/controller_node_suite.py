@@ -1,17 +1,23 @@
-"""The controller node's fault tests, one suite for every controller implementation and bus.
+"""The controller node's bus tests, one suite for every controller implementation and bus.
 
-As python-can's back2back tests do, the tests are written once, in :class:`ControllerFaultSuite`,
-and run wherever a subclass points them: ``tests/test_controller_faults.py`` runs them on the
-Python node over python-can's virtual bus; ``tests/vcan/test_vcan_controller_faults.py`` on the C
+As python-can's back2back tests do, the tests are written once, in :class:`ControllerNodeSuite`
+(:class:`ScriptedPlantSuite` and :class:`PlantEmulatorSuite`),
+and run wherever a subclass points them: ``tests/test_controller_node.py`` runs them on the
+Python node over python-can's virtual bus; ``tests/vcan/test_vcan_controller_node.py`` on the C
 node (controller/c/) and on the Python node over SocketCAN vcan0, in the qemu guest of
-``bench vcan test``.
+``bench vcan test``. No test starts a process but the C node, so the guest pays no imports for
+them beyond its own.
 
-A :class:`ScriptedPlant` stands in for the plant emulator: it sends each tick's PlantMeasA,
-PlantMeasB and PlantStatus with the codec's E2E protection, injects the faulty frames of
-docs/bus.md (bad CRC, replayed counter, out-of-range value, bad DLC, unknown id) between a tick's
-measurements and its status, where a frame the controller wrongly accepted would change that
-tick's command, and collects what the controller answers. The controller under test runs the kw2
-law (the same in both implementations), so a faulted run must answer exactly as a clean one.
+* Lockstep with the plant emulator (``PlantNode``, a thread of this process): the energies of
+  `bench simulate` for kw2 and rlmcmc, bit for bit.
+* Faulty frames: a :class:`ScriptedPlant` stands in for the plant emulator. It sends each tick's
+  PlantMeasA, PlantMeasB and PlantStatus with the codec's E2E protection, injects the faulty
+  frames of docs/bus.md (bad CRC, replayed counter, out-of-range value, bad DLC, unknown id)
+  between a tick's measurements and its status, where a frame the controller wrongly accepted
+  would change that tick's command, and collects what the controller answers. The controller
+  runs the kw2 law, so a faulted run must answer exactly as a clean one.
+* Stale measurements from a realtime plant: hold, flag, recover.
+* A controller killed mid-run: the plant emulator's safe law takes over after 10 silent periods.
 """
 
 from __future__ import annotations
@@ -27,11 +33,12 @@ from dataclasses import dataclass, field
 import can
 import pytest
 
-from bench.orchestration.nodes import make_plant_node
+from bench.orchestration.nodes import make_plant_node, run_scenario
 from bench.orchestration.spec import BenchSpec
+from controller.c.child import node_arguments
 from controller.node import ControllerNode
-from controller.policies import kw2_policy
 from controller.runtime import ControllerRuntime
+from controller.specs import parse_controller
 from dbc.bus import BusConfig
 from dbc.codec import Decoder, Encoder
 from dbc.database import (
@@ -52,6 +59,11 @@ UNKNOWN_ID = 0x7E5          # in no message of the DBC
 KILL_TICK = 30              # the kill test: the controller dies as the plant begins this tick
 KILL_RUN_S = 0.6            # ... of a 60-tick run
 SAFE_AFTER_TICKS = 10       # docs/bus.md: 10 silent periods (100 ms), then the plant's safe law
+# the lockstep test: 200 ticks of the vcan suite's scenario (bench/vcan.py), never a timeout
+LOCKSTEP_WIND, LOCKSTEP_NOISE_SEED, LOCKSTEP_S, LOCKSTEP_TIMEOUT_S = "dryden:seed=3", 5, 2.0, 10.0
+ENERGY_KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "energy_error_J",
+               "energy_friction_J", "energy_copper_J", "ke_end_J", "max_current_A",
+               "max_voltage_V", "max_omega_rad_s", "efficiency_aero", "efficiency_elec")
 # tick -> the faulty frames sent between its measurements and its status
 FAULT_PLAN = {5: ("bad_crc",), 8: ("replay",), 11: ("out_of_range",) * 2, 14: ("bad_dlc",),
               17: ("unknown_id",) * 3, 20: ("bad_crc", "replay", "status_replay"),
@@ -190,14 +202,17 @@ class ControllerUnderTest:
         raise NotImplementedError
 
 
-class ControllerFaultSuite:
-    """The fault tests. A subclass provides the fixtures ``bus`` (the :class:`BusConfig`) and
-    ``controller`` (a callable that builds and starts a new :class:`ControllerUnderTest` on it)."""
+def started(node: ControllerUnderTest) -> ControllerUnderTest:
+    """``node``, started (the ``controller`` fixtures' helper)."""
+    node.start()
+    return node
 
-    @staticmethod
-    def started(node: ControllerUnderTest) -> ControllerUnderTest:
-        node.start()
-        return node
+
+class ScriptedPlantSuite:
+    """The tests against a :class:`ScriptedPlant`: faulty frames, stale measurements. A subclass
+    provides the fixtures ``bus`` (the :class:`BusConfig`) and ``controller``
+    (``controller(spec="kw2")`` builds and starts a new :class:`ControllerUnderTest` on it
+    running that controller spec)."""
 
     @pytest.fixture
     def plant(self, bus: BusConfig) -> Iterator[ScriptedPlant]:
@@ -269,9 +284,39 @@ class ControllerFaultSuite:
         assert len(answered_4) > 5  # the answer to tick 4, then repeats of it while stale
         assert len(set(answered_4)) == 1
         assert any(s["Health"] & H_MEAS_STALE and s["Health"] & H_HOLDING for s in stale_statuses)
-        assert report["stale_events"] == 1 and report["held_commands"] >= 5
+        # at least the one silence: a loaded host (the qemu guest) may leave 50 ms between two
+        # of the plant's ticks elsewhere too, and each such gap is a stale event of its own
+        assert report["stale_events"] >= 1, report
+        assert report["held_commands"] >= len(answered_4) - 1, report
         assert report["steps"] == 11 and report["frames_rejected"] == 0
 
+
+class PlantEmulatorSuite:
+    """The tests with the plant emulator itself (``PlantNode``, a thread of this process):
+    lockstep energies, a killed controller. Fixtures as :class:`ScriptedPlantSuite`."""
+
+    @pytest.mark.parametrize("policy", ["kw2", "rlmcmc"])
+    def test_lockstep_energies_equal_the_offline_simulator(self, controller, bus: BusConfig,
+                                                           policy: str) -> None:
+        """The plant emulator itself (a thread of this process) and the node in lockstep: the
+        same energies as `bench simulate`'s rollout of the same wind, noise and policy, bit for
+        bit (the C node computes in double what the kernels compute: docs/c-controller.md)."""
+        spec = BenchSpec(LOCKSTEP_WIND, policy, LOCKSTEP_S, seed=LOCKSTEP_NOISE_SEED,
+                         lockstep_timeout_s=LOCKSTEP_TIMEOUT_S)
+        scenario = run_scenario(spec)
+        node = controller(policy)
+        try:
+            report = make_plant_node(spec, bus, scenario).run()
+        finally:
+            ctl = node.stop()
+        offline = scenario.run(policy).metrics
+        ticks = round(LOCKSTEP_S / spec.plant_params().dt_control_s)
+        assert report["ticks"] == report["applied_ticks"] == ticks
+        assert report["command_timeouts"] == 0 and ctl["steps"] == ticks
+        for key in ENERGY_KEYS:
+            assert report["metrics"][key] == offline[key], (key, report["metrics"][key],
+                                                            offline[key])
+        assert report["metrics"]["faults"] == offline["faults"]
 
     def test_a_killed_controller_leaves_the_plant_in_its_safe_law(
             self, controller, bus: BusConfig) -> None:
@@ -304,14 +349,19 @@ class ControllerFaultSuite:
         assert report["metrics"]["max_current_A"] <= spec.plant_params().i_max_a + 1e-9
 
 
-class PythonController(ControllerUnderTest):
-    """controller.node.ControllerNode with kw2, in a thread of this process."""
+class ControllerNodeSuite(ScriptedPlantSuite, PlantEmulatorSuite):
+    """Every test of both."""
 
-    def __init__(self, bus: BusConfig):
+
+class PythonController(ControllerUnderTest):
+    """controller.node.ControllerNode running ``spec`` (kw2, rlmcmc, ...), in a thread of this
+    process."""
+
+    def __init__(self, bus: BusConfig, spec: str = "kw2"):
         params = PlantParams()
         self.hears_unknown_ids = bus.interface != "socketcan"
-        self.node = ControllerNode(bus, ControllerRuntime(kw2_policy(params), params),
-                                   stale_s=STALE_S)
+        policy = parse_controller(spec).bind(params)
+        self.node = ControllerNode(bus, ControllerRuntime(policy, params), stale_s=STALE_S)
         self._report: dict = {}
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -333,12 +383,13 @@ class PythonController(ControllerUnderTest):
 
 
 class CController(ControllerUnderTest):
-    """The C controller node (controller/c/) with kw2, as its own process on SocketCAN."""
+    """The C controller node (controller/c/) running ``c:<spec>`` (kw2, rlmcmc, rbf:FILE), as
+    its own process on SocketCAN."""
 
     hears_unknown_ids = False  # its raw socket has kernel filters
 
-    def __init__(self, program: str, channel: str):
-        self.argv = [program, "--channel", channel, "--policy", "kw2"]
+    def __init__(self, program: str, channel: str, spec: str = "kw2"):
+        self.argv = [program, *node_arguments(f"c:{spec}", channel, None)]
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> None:
