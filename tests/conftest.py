@@ -74,3 +74,16 @@ def run_cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, s
 def cli(capsys: pytest.CaptureFixture[str]):
     """:func:`run_cli` bound to this test's capsys: ``cli("simulate", "--wind", ...)``."""
     return lambda *argv: run_cli(list(argv), capsys)
+
+
+@pytest.fixture(scope="session")
+def ray_engine():
+    """One local Ray of 2 CPUs for the whole session (it takes seconds to start), shut down at
+    the end; the verbs' --engine ray joins it (learner/engine_ray.py). Skipped without Ray."""
+    engine_ray = pytest.importorskip("learner.engine_ray")
+    engine = engine_ray.RayEngine(num_cpus=2)
+    engine.start()
+    try:
+        yield engine
+    finally:
+        engine.close()
