@@ -39,13 +39,17 @@ from controller.c.child import node_arguments
 from controller.node import ControllerNode
 from controller.runtime import ControllerRuntime
 from controller.specs import parse_controller
+from controller.thetas import load_theta, shipped_theta_path
+from dbc.auth import controller_auth, load_key, next_freshness
 from dbc.bus import BusConfig
 from dbc.codec import Decoder, Encoder
+from dbc.paramblock import param_block_frames
 from dbc.database import (
     H_HOLDING,
     H_MEAS_STALE,
     MODE_CONTROLLER,
     MODE_DONE,
+    POLICY_IDS,
     TIMING_MODES,
     signal_range,
 )
@@ -59,6 +63,7 @@ UNKNOWN_ID = 0x7E5          # in no message of the DBC
 KILL_TICK = 30              # the kill test: the controller dies as the plant begins this tick
 KILL_RUN_S = 0.6            # ... of a 60-tick run
 SAFE_AFTER_TICKS = 10       # docs/bus.md: 10 silent periods (100 ms), then the plant's safe law
+PUSH_TICKS, PUSH_AT, REPLAY_AT = 25, 4, 15  # the push test: block before these ticks' frames
 # the lockstep test: 200 ticks of the vcan suite's scenario (bench/vcan.py), never a timeout
 LOCKSTEP_WIND, LOCKSTEP_NOISE_SEED, LOCKSTEP_S, LOCKSTEP_TIMEOUT_S = "dryden:seed=3", 5, 2.0, 10.0
 ENERGY_KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "energy_error_J",
@@ -123,6 +128,11 @@ class ScriptedPlant(can.Listener):
 
     def _send(self, msg: can.Message) -> None:
         self._bus.send(msg, timeout=1.0)
+
+    def send_frames(self, frames: list[can.Message]) -> None:
+        """Frames of another sender (a parameter block), as they are."""
+        for msg in frames:
+            self._send(msg)
 
     def genuine(self, name: str, values: dict) -> None:
         self._last[name] = msg = self.encoder.encode(name, values)
@@ -211,8 +221,8 @@ def started(node: ControllerUnderTest) -> ControllerUnderTest:
 class ScriptedPlantSuite:
     """The tests against a :class:`ScriptedPlant`: faulty frames, stale measurements. A subclass
     provides the fixtures ``bus`` (the :class:`BusConfig`) and ``controller``
-    (``controller(spec="kw2")`` builds and starts a new :class:`ControllerUnderTest` on it
-    running that controller spec)."""
+    (``controller(spec="kw2", key_file=None)`` builds and starts a new
+    :class:`ControllerUnderTest` on it running that controller spec, with that key file)."""
 
     @pytest.fixture
     def plant(self, bus: BusConfig) -> Iterator[ScriptedPlant]:
@@ -220,13 +230,16 @@ class ScriptedPlantSuite:
         yield plant
         plant.close()
 
-    def lockstep_run(self, controller, plant: ScriptedPlant,
-                     plan: dict) -> tuple[ControllerUnderTest, dict, list]:
-        """``TICKS`` lockstep ticks with the faults of ``plan``: the node, its report, and its
+    def lockstep_run(self, controller, plant: ScriptedPlant, plan: dict, ticks: int = TICKS,
+                     blocks: dict | None = None, **node_args) -> tuple[ControllerUnderTest, dict,
+                                                                        list]:
+        """``ticks`` lockstep ticks with the faults of ``plan`` and, before tick k's frames, the
+        frames ``blocks[k]``: the node (``controller(**node_args)``), its report, and its
         commands."""
-        node = controller()
+        node = controller(**node_args)
         try:
-            for k in range(TICKS):
+            for k in range(ticks):
+                plant.send_frames((blocks or {}).get(k, []))
                 plant.tick(k, faults=plan.get(k, ()))
                 plant.wait_for(lambda ans, k=k: any(t == k for t, _ in ans.commands))
             time.sleep(0.05)  # a late, wrong second answer would arrive by now
@@ -260,6 +273,46 @@ class ScriptedPlantSuite:
         assert report["frames_rejected"] == sum(expected.values())
         assert report["steps"] == TICKS and report["incomplete_ticks"] == 0
         assert report["held_commands"] == 0 and report["stale_events"] == 0
+
+    def test_an_authenticated_push_runs_from_its_tick_on_and_its_replay_is_refused(
+            self, controller, bus: BusConfig, tmp_path) -> None:
+        """rlmcmc with a key file; a block of version v + 1 (what `bench push` sends: HMAC tag,
+        fresh freshness) before tick PUSH_AT, the same frames again before REPLAY_AT. The
+        estimator does not depend on the policy and the scripted plant's readings not on the
+        commands, so from PUSH_AT on every command must be the new theta's, as a run of the new
+        theta from the start gives them, and before it the shipped theta's."""
+        key_file = tmp_path / "param.key"
+        key_file.write_bytes(bytes(range(32)))
+        theta, doc = load_theta(shipped_theta_path())
+        version = int(doc["version"]) + 1
+        pushed = theta.copy()
+        pushed[6:] *= 0.8  # other weights: other commands
+        pushed_file = tmp_path / "pushed.json"
+        pushed_file.write_text(json.dumps({"policy": "rbf-paper", "theta": pushed.tolist(),
+                                           "version": version}))
+        key = load_key(key_file)
+        block = param_block_frames(Encoder(), version, pushed, key=key,
+                                   freshness=next_freshness(key))
+        runs = {}
+        for name, spec, blocks in (("shipped", "rlmcmc", None), ("new", f"rbf:{pushed_file}", None),
+                                   ("pushed", "rlmcmc", {PUSH_AT: block, REPLAY_AT: block})):
+            plant = ScriptedPlant(bus)
+            try:
+                runs[name] = self.lockstep_run(controller, plant, {}, PUSH_TICKS, blocks,
+                                               spec=spec, key_file=str(key_file))[1:]
+                runs[name] += (list(plant.answers.statuses),)
+            finally:
+                plant.close()
+        report, commands, statuses = runs["pushed"]
+        assert runs["shipped"][1][PUSH_AT:] != runs["new"][1][PUSH_AT:]  # the push can show
+        assert commands[:PUSH_AT] == runs["shipped"][1][:PUSH_AT]
+        assert commands[PUSH_AT:] == runs["new"][1][PUSH_AT:]
+        assert report["params_applied"] == 1 and report["param_applied_ticks"] == [PUSH_AT]
+        assert report["param_version"] == version and report["param_auth"] == "hmac-sha256-64"
+        assert {k: v for k, v in report["param_rejects"].items() if v} == {"stale": 1}
+        # CtrlStatus (steps 1, 11, 21) reports the version that runs, never back
+        assert [(st["ParamVersion"], st["PolicyId"]) for st in statuses] == \
+            [(version - 1, POLICY_IDS["rlmcmc"])] + [(version, POLICY_IDS["rbf-paper"])] * 2
 
     def test_stale_measurements_hold_the_last_command_and_flag_it_until_the_plant_is_back(
             self, controller, plant: ScriptedPlant) -> None:
@@ -357,11 +410,13 @@ class PythonController(ControllerUnderTest):
     """controller.node.ControllerNode running ``spec`` (kw2, rlmcmc, ...), in a thread of this
     process."""
 
-    def __init__(self, bus: BusConfig, spec: str = "kw2"):
+    def __init__(self, bus: BusConfig, spec: str = "kw2", key_file: str | None = None):
         params = PlantParams()
         self.hears_unknown_ids = bus.interface != "socketcan"
         policy = parse_controller(spec).bind(params)
-        self.node = ControllerNode(bus, ControllerRuntime(policy, params), stale_s=STALE_S)
+        auth = controller_auth(key_file) if key_file else None
+        self.node = ControllerNode(bus, ControllerRuntime(policy, params), stale_s=STALE_S,
+                                   auth=auth)
         self._report: dict = {}
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -388,8 +443,9 @@ class CController(ControllerUnderTest):
 
     hears_unknown_ids = False  # its raw socket has kernel filters
 
-    def __init__(self, program: str, channel: str, spec: str = "kw2"):
-        self.argv = [program, *node_arguments(f"c:{spec}", channel, None)]
+    def __init__(self, program: str, channel: str, spec: str = "kw2",
+                 key_file: str | None = None):
+        self.argv = [program, *node_arguments(f"c:{spec}", channel, key_file)]
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> None:

@@ -16,4 +16,4 @@ class TestPythonNodeOnVirtualBus(ControllerNodeSuite):
 
     @pytest.fixture
     def controller(self, bus: BusConfig):
-        return lambda spec="kw2": started(PythonController(bus, spec))
+        return lambda spec="kw2", key_file=None: started(PythonController(bus, spec, key_file))

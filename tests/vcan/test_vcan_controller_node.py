@@ -34,7 +34,8 @@ class TestCNodeOnVcan0(ControllerNodeSuite):
     @pytest.fixture
     def controller(self):
         program = str(ensure_built().node)  # built by the pre-warm of `bench vcan test`
-        return lambda spec="kw2": started(CController(program, CHANNEL, spec))
+        return lambda spec="kw2", key_file=None: started(
+            CController(program, CHANNEL, spec, key_file))
 
 
 class TestPythonNodeOnVcan0(ScriptedPlantSuite):
@@ -44,4 +45,4 @@ class TestPythonNodeOnVcan0(ScriptedPlantSuite):
 
     @pytest.fixture
     def controller(self, bus: BusConfig):
-        return lambda spec="kw2": started(PythonController(bus, spec))
+        return lambda spec="kw2", key_file=None: started(PythonController(bus, spec, key_file))
