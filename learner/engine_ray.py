@@ -80,13 +80,15 @@ class RayEngine:
         return (RayEngine, (self.address, self.num_cpus))
 
     def start(self) -> None:
-        """Join or start Ray (module docstring); a no-op once joined."""
+        """Join or start Ray (module docstring); a no-op once joined (an address is probed
+        first all the same)."""
+        if self.address and not self._started:
+            probe(self.address)
         if ray.is_initialized():
             return
         quiet = {"log_to_driver": False, "logging_level": logging.ERROR,
                  "configure_logging": True, "include_dashboard": False}
         if self.address:
-            probe(self.address)
             ray.init(address=self.address, **quiet)
         else:
             resolve = ray_services.resolve_ip_for_localhost

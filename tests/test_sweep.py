@@ -1,0 +1,137 @@
+"""bench sweep (learner/sweep.py): one row per rollout with `bench simulate --json`'s metrics, the
+same table on the local pool and on Ray, resumable without a row lost or doubled, a killed Ray
+worker retried; bad input is one line and exit status 2 (an unreachable Ray address at once)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from learner.engine_ray import PROBE_S
+from learner.sweep import METRICS
+
+GRID = """controllers = ["kw2", "rlmcmc"]
+winds = ["dryden:seed=1", "kaimal:mean=8,ti=0.25,seed=2"]
+seeds = [1, 2]
+duration_s = 20
+[plant]
+tsr_scale = [1.0, 1.15]
+"""
+VARYING = ("task_s", "worker")  # wall time and worker of each rollout
+
+
+def rows(out: Path) -> list[dict]:
+    with open(out / "table.csv") as f:
+        return [{k: v for k, v in r.items() if k not in VARYING} for r in csv.DictReader(f)]
+
+
+@pytest.fixture
+def grid(tmp_path) -> Path:
+    path = tmp_path / "grid.toml"
+    path.write_text(GRID)
+    return path
+
+
+def test_sweep_same_table_on_both_engines_and_resumes(grid, tmp_path, cli, ray_engine):
+    local, on_ray = tmp_path / "local", tmp_path / "ray"
+    status, out, err = cli("sweep", "--grid", str(grid), "--out", str(local), "--workers", "1",
+                           "--no-progress")
+    assert status == 0, err
+    table = rows(local)
+    assert len(table) == 16 and [int(r["row"]) for r in table] == list(range(16))
+    assert set(METRICS) <= set(table[0])
+    simulate = cli("simulate", "--wind", "dryden:seed=1", "--controller", "rlmcmc",
+                   "--duration", "20", "--seed", "2", "--plant", "tsr_scale=1.15", "--json")
+    metrics = json.loads(simulate[1])
+    row = next(r for r in table if (r["controller_spec"], r["seed"], r["plant"], r["wind"])
+               == ("rlmcmc", "2", "tsr_scale=1.15", "dryden:seed=1"))
+    assert float(row["energy_elec_J"]) == metrics["energy_elec_J"]  # bit for bit
+    assert cli("sweep", "--grid", str(grid), "--out", str(on_ray), "--engine", "ray",
+               "--no-progress")[0] == 0
+    assert rows(on_ray) == table
+    # a sweep killed mid-write: 5 whole rows and half a line; the rerun adds exactly the rest
+    lines = (local / "table.csv").read_text().splitlines(keepends=True)
+    (local / "table.csv").write_text("".join(lines[:6]) + lines[6][:25])
+    status, out, err = cli("sweep", "--grid", str(grid), "--out", str(local), "--no-progress")
+    assert status == 0 and "11 run now" in out and "5 already there" in out, out + err
+    assert rows(local) == table
+    assert {p.name for p in local.iterdir()} >= {"summary.md", "summary.json", "sweep.png"}
+    other = tmp_path / "other.toml"
+    other.write_text(GRID.replace("seeds = [1, 2]", "seeds = [3]"))
+    status, out, err = cli("sweep", "--grid", str(other), "--out", str(local))
+    assert status == 2 and "holds a sweep of another grid" in err and len(err.splitlines()) == 1
+
+
+def _kill_one_busy_worker(stop: threading.Event, killed: list[int]) -> None:
+    """SIGKILL the first Ray worker seen running a job (its process title is ray::_job)."""
+    while not stop.is_set() and not killed:
+        for pid in os.listdir("/proc"):
+            try:
+                title = Path(f"/proc/{pid}/cmdline").read_bytes()
+            except OSError:
+                continue
+            if pid.isdigit() and title.startswith(b"ray::_job"):
+                os.kill(int(pid), signal.SIGKILL)
+                killed.append(int(pid))
+                return
+        time.sleep(0.005)
+
+
+def test_a_killed_ray_worker_loses_no_row_and_doubles_none(grid, tmp_path, cli, ray_engine):
+    long_grid = tmp_path / "long.toml"
+    long_grid.write_text(GRID.replace("seeds = [1, 2]", "seeds = [1, 2, 3, 4, 5, 6]")
+                         .replace("duration_s = 20", "duration_s = 60"))
+    reference = tmp_path / "reference"
+    assert cli("sweep", "--grid", str(long_grid), "--out", str(reference), "--no-progress")[0] == 0
+    stop, killed = threading.Event(), []
+    killer = threading.Thread(target=_kill_one_busy_worker, args=(stop, killed))
+    killer.start()
+    try:
+        status, out, err = cli("sweep", "--grid", str(long_grid), "--out", str(tmp_path / "k"),
+                               "--engine", "ray", "--no-progress")
+    finally:
+        stop.set()
+        killer.join()
+    assert killed, "no busy worker was seen"
+    assert err == ""  # nothing of Ray reaches the terminal, not even the dead worker
+    assert status == 0, err
+    table = rows(tmp_path / "k")
+    keys = [(r["controller_spec"], r["wind"], r["seed"], r["plant"]) for r in table]
+    assert len(keys) == len(set(keys)) == 48
+    assert table == rows(reference)
+
+
+@pytest.mark.parametrize("grid_text, needle", [
+    ('controllers = ["kw2"]\nwinds = ["step:8"]\nseeds = [1]\ncolour = "red"\n',
+     "unknown key 'colour'"),
+    ('controllers = ["kw2"]\nwinds = ["step:8"]\nseeds = [1]\n[plant]\nage = [2]\n',
+     "unknown plant knob 'age'"),
+    ('controllers = ["kw3"]\nwinds = ["step:8"]\nseeds = [1]\n', "unknown controller 'kw3'"),
+    ('controllers = ["kw2"]\nwinds = ["step:8"]\n', "'seeds' must be a non-empty list"),
+    ("controllers = [", "not TOML"),
+])
+def test_bad_grid_is_one_line(tmp_path, cli, grid_text, needle):
+    path = tmp_path / "g.toml"
+    path.write_text(grid_text)
+    status, out, err = cli("sweep", "--grid", str(path), "--out", str(tmp_path / "out"))
+    assert status == 2 and len(err.splitlines()) == 1 and needle in err, err
+    assert err.startswith("bench sweep: error:") and not (tmp_path / "out").exists()
+
+
+def test_unreachable_ray_address_fails_at_once(grid, tmp_path, cli):
+    t0 = time.monotonic()
+    status, out, err = cli("sweep", "--grid", str(grid), "--out", str(tmp_path / "out"),
+                           "--engine", "ray", "--ray-address", "127.0.0.1:9")
+    assert status == 2 and len(err.splitlines()) == 1, err
+    assert "--ray-address 127.0.0.1:9: cannot reach a Ray cluster there" in err
+    assert time.monotonic() - t0 < PROBE_S + 2 and not (tmp_path / "out").exists()
+    status, out, err = cli("sweep", "--grid", str(grid), "--out", str(tmp_path / "out"),
+                           "--ray-address", "127.0.0.1:9")
+    assert status == 2 and "--ray-address needs --engine ray" in err
