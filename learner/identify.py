@@ -46,41 +46,30 @@ is the PlantParams a relearning rolls out instead of the nominal plant.
 from __future__ import annotations
 
 import dataclasses
-import io
-import json
 import math
 import time
-from dataclasses import dataclass, field
-from importlib import metadata as importlib_metadata
-from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from controller.twin import (
-    TWIN_FORMAT,
-    TWIN_KNOBS,
-    TWIN_VERSION,
-    finite_number,
-    twin_document,
-    twin_knobs,
-    twin_plant,
-)
 from dbc.errors import SpecError
-from learner.logsignals import window_signals
+from learner.fit_data import (
+    MIN_SEGMENT_TICKS,
+    SEGMENT_S,
+    U_MIN,
+    X_MAX,
+    FitData,
+    fit_data,
+    knob_plant,
+    simulate,
+)
 from learner.logwindows import DT_TICK_S, LoggedRun, Window, cut_windows
+from learner.twin import KNOBS, Twin, library_version, logged_truth
 from learner.windnoise import WindPerturber
 from plant_emulator.params import KNOB_RANGES, PlantParams
-from plant_emulator.rotor import D_B, D_CPAMP, D_J, D_OMEGA0, D_SIZE, D_TSR, rotor_segments
 
-KNOBS = TWIN_KNOBS       # the fitted knobs, in this order
 ACCURACY_KNOBS = ("inertia", "cp_amp", "tsr_scale")      # the ones relearning needs most
-SEGMENT_S = 5.0        # multiple-shooting segment [s of simulated time]
 WINDOW_S = 60.0        # windows cut by identify() when given runs only
-INTERVAL_SE = 3.0      # Twin.interval: value +- this many standard errors
-MIN_SEGMENT_TICKS = 50
-U_MIN = 2.0            # [m/s] ticks with less wind are not fitted (fit_ticks)
-X_MAX = 1.8            # ticks beyond this scaled tip-speed ratio are not fitted
 XTOL = 1e-6            # least_squares: relative step in the knobs at which the fit stops
 MAX_NFEV = 100
 ROUNDS = 1             # least_squares rounds, each from the previous one's knobs and starts
@@ -90,304 +79,6 @@ SIMEX_LAMBDAS = (1.0, 2.0)   # extra anemometer-noise variance, in units of its 
 SIMEX_DRAWS = 2              # noise draws per lambda
 SIMEX_STEPS = 1              # Gauss-Newton steps per refit
 SIMEX_TAG = 11               # draw b of lambda i uses default_rng([seed, SIMEX_TAG, i, b])
-
-
-def library_version() -> str:
-    """The installed project's version (pyproject), 'unknown' where it is not installed."""
-    try:
-        return importlib_metadata.version("vawt-hil-bench")
-    except importlib_metadata.PackageNotFoundError:
-        return "unknown"
-
-
-# ---- the twin -------------------------------------------------------------------------------
-
-
-@dataclass
-class Twin:
-    """Identified knobs (docs/plant-model.md names) with their standard errors.
-
-    knobs / se: knob -> value, knob -> standard error (same unit: a factor on the nominal);
-    residual_rms_rad_s: RMS of simulated - logged omega_r over the fitted ticks; windows_used;
-    provenance: logs, command, library version, time; truth: the knobs the logs' metadata says
-    the plant ran with (None when unknown; never used by the fit); fit: the method's numbers
-    (segments, ticks, iid and cluster SEs, correlation, nominal residual RMS, wall time, ...).
-    """
-
-    knobs: dict[str, float]
-    se: dict[str, float]
-    residual_rms_rad_s: float
-    windows_used: int
-    provenance: dict = field(default_factory=dict)
-    truth: dict[str, float] | None = None
-    fit: dict = field(default_factory=dict)
-
-    # -- use ----------------------------------------------------------------------------------
-    def plant_params(self, base: PlantParams | None = None) -> PlantParams:
-        """``base`` (default the nominal plant) with the twin's four knobs."""
-        return twin_plant(self.knobs, base)
-
-    def plant_text(self) -> str:
-        """The twin as ``--plant`` knobs, K=V,... (each value's exact shortest repr)."""
-        return ",".join(f"{k}={self.knobs[k]!r}" for k in KNOBS)
-
-    def interval(self, knob: str, k_se: float = INTERVAL_SE) -> tuple[float, float]:
-        """value -/+ k_se standard errors of ``knob``."""
-        return (self.knobs[knob] - k_se * self.se[knob], self.knobs[knob] + k_se * self.se[knob])
-
-    def comparison(self, k_se: float = INTERVAL_SE) -> dict | None:
-        """Per knob: truth, identified, SE, relative error and whether +-k_se SE holds the truth
-        (None without a truth)."""
-        if self.truth is None:
-            return None
-        out = {}
-        for k in KNOBS:
-            lo, hi = self.interval(k, k_se)
-            t = self.truth[k]
-            v, se = self.knobs[k], self.se[k]
-            z = (v - t) / se if se > 0 else (0.0 if v == t else math.inf)
-            out[k] = {"truth": t, "value": v, "se": se, "rel_error": v / t - 1.0, "z": z,
-                      "in_interval": bool(lo <= t <= hi)}
-        return out
-
-    # -- the TWIN file ------------------------------------------------------------------------
-    def to_dict(self) -> dict:
-        return {"format": TWIN_FORMAT, "version": TWIN_VERSION,
-                "knobs": {k: {"value": self.knobs[k], "se": self.se[k]} for k in KNOBS},
-                "plant": self.plant_text(),
-                "residual_rms_rad_s": self.residual_rms_rad_s,
-                "windows_used": self.windows_used,
-                "provenance": self.provenance, "truth": self.truth, "fit": self.fit}
-
-    def to_json(self) -> str:
-        """The TWIN file's text (JSON, one object, newline-terminated)."""
-        return json.dumps(self.to_dict(), indent=1, default=_jsonable) + "\n"
-
-    @classmethod
-    def from_json(cls, text: str | bytes, source: str = "twin") -> Twin:
-        """Parse a TWIN file's text; SpecError (one line naming ``source``) if it is not one.
-        The format and the knobs are controller.twin's (the one reader, which kw2:twin uses)."""
-
-        def bad(problem: str) -> SpecError:
-            return SpecError(f"twin file {source}: {problem}")
-
-        doc = twin_document(text, source)
-        knobs, se = twin_knobs(doc, source)
-        rms = finite_number(doc.get("residual_rms_rad_s"))
-        windows = doc.get("windows_used")
-        if rms is None or rms < 0 or not isinstance(windows, int) or windows < 0:
-            raise bad("needs residual_rms_rad_s (a number >= 0) and windows_used (an integer)")
-        truth = doc.get("truth")
-        if truth is not None and not (isinstance(truth, dict)
-                                      and all(finite_number(truth.get(k)) is not None
-                                              for k in KNOBS)):
-            raise bad("\"truth\" must be null or an object with a number per knob")
-        prov, fit = doc.get("provenance", {}), doc.get("fit", {})
-        if not isinstance(prov, dict) or not isinstance(fit, dict):
-            raise bad("\"provenance\" and \"fit\" must be objects")
-        return cls(knobs, se, float(rms), windows, prov,
-                   {k: float(truth[k]) for k in KNOBS} if truth is not None else None, fit)
-
-    def save(self, path: str | Path) -> None:
-        """Write the TWIN file (to a temporary name, then renamed: never half-written)."""
-        path = Path(path)
-        tmp = path.with_name(f".{path.name}.tmp")
-        try:
-            tmp.write_text(self.to_json())
-            tmp.replace(path)
-        except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            raise SpecError(f"cannot write twin file {path} ({exc.strerror})") from None
-
-    @classmethod
-    def load(cls, path: str | Path) -> Twin:
-        """Read a TWIN file; SpecError (one line) if it is missing, unreadable or not one."""
-        path = Path(path)
-        try:
-            data = path.read_bytes()
-        except OSError as exc:
-            raise SpecError(f"twin file {path}: cannot read it ({exc.strerror})") from None
-        return cls.from_json(data, str(path))
-
-
-def _jsonable(x: object):
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, Path):
-        return str(x)
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
-
-
-def logged_truth(runs: list[LoggedRun]) -> dict[str, float] | None:
-    """The knobs the runs' ``bench`` metadata says the plant had (``plant``, '' = nominal), if
-    every run names the same; None when a run has no such record or they differ. For reports
-    only: the identification never reads it."""
-    texts = {r.metadata.get("plant") for r in runs}
-    if len(texts) != 1 or None in texts:
-        return None
-    try:
-        plant = PlantParams().with_knobs(texts.pop())
-    except SpecError:
-        return None
-    return {k: float(getattr(plant, k)) for k in KNOBS}
-
-
-# ---- the data of a fit ----------------------------------------------------------------------
-
-
-@dataclass
-class FitData:
-    """Every window's ticks, concatenated: logged omega_r and I_L per tick, the wind at the plant
-    step and at the ticks, and the multiple-shooting segments (tick offset, length, wind offset,
-    window). Ticks outside every segment (tick_segment -1) are not fitted."""
-
-    omega: np.ndarray
-    current: np.ndarray
-    wind: np.ndarray
-    wind_ticks: np.ndarray
-    seg_tick: np.ndarray
-    seg_len: np.ndarray
-    seg_wind: np.ndarray
-    seg_window: np.ndarray
-    omega_start: np.ndarray
-    valid: np.ndarray
-    tick_segment: np.ndarray
-    window_ticks: list[tuple[int, int]]
-    spc: int
-    dt: float
-
-    @property
-    def n_segments(self) -> int:
-        return int(self.seg_tick.size)
-
-
-def fit_ticks(omega: np.ndarray, wind: np.ndarray, tsr_scale: float,
-              base: PlantParams | None = None) -> np.ndarray:
-    """Ticks fit for the fit: omega_r logged, wind >= U_MIN and the scaled tip-speed ratio
-    x = omega_r r_r / (U tsr_scale) (logged speed, reconstructed wind) at most X_MAX.
-
-    Beyond, C_q falls steeply to its root (x = 2.18) and below: the torque's sensitivity to the
-    wind, d ln T / d ln U = 2 - x C_q'/C_q, is 3 at the optimum, 5.3 at x = 1.8 and 10 at x = 2,
-    and in a lull of a gusty wind (omega high, U near 0) T_w is hundreds of N m negative; there
-    the wind's reconstruction error, not the knobs, decides omega_r (measured: on Kaimal ti 0.3
-    winds, leaving the lulls in biased inertia by up to +10 % and tsr_scale by -6 %)."""
-    base = base or PlantParams()
-    ok = np.isfinite(omega)
-    x = np.where(ok, omega, 0.0) * base.r_r_m / (np.maximum(wind, base.u_floor_m_s) * tsr_scale)
-    return ok & (wind >= U_MIN) & (x <= X_MAX)
-
-
-def _stretches(mask: np.ndarray) -> list[tuple[int, int]]:
-    edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(np.int8), [0]))))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
-
-
-def fit_data(runs: list[LoggedRun], windows: list[Window], segment_s: float = SEGMENT_S,
-             plant: PlantParams | None = None, tsr_scale: float = 1.0) -> FitData:
-    """Concatenate the windows' logged signals and winds and cut them into segments.
-
-    The segments cover the stretches of :func:`fit_ticks` (with ``tsr_scale``) in each window:
-    each stretch of at least MIN_SEGMENT_TICKS is cut into round(length / segment_s) equal
-    segments (at least one), so a segment restarts after every tick left out."""
-    plant = plant or PlantParams()
-    spc, dt = plant.steps_per_control, plant.dt_plant_s
-    seg_ticks = round(segment_s / DT_TICK_S)
-    if not seg_ticks >= MIN_SEGMENT_TICKS:
-        raise SpecError(f"segment must be >= {MIN_SEGMENT_TICKS * DT_TICK_S:g} s, "
-                        f"got {segment_s!r}")
-    if not windows:
-        raise SpecError("no window to identify the plant from")
-    omegas, currents, winds, wind_ticks = [], [], [], []
-    seg_tick, seg_len, seg_wind, seg_window, window_ticks = [], [], [], [], []
-    tick0 = wind0 = 0
-    for j, w in enumerate(windows):
-        if not 0 <= w.run < len(runs):
-            raise SpecError(f"window {j} belongs to run {w.run}, but {len(runs)} run(s) given")
-        omega, current = window_signals(runs[w.run], w)
-        n = w.n_ticks
-        u = np.ascontiguousarray(w.wind.sample((n - 1) * DT_TICK_S, dt), dtype=float)
-        if u.size != (n - 1) * spc + 1:
-            raise SpecError(f"window {j}: its wind has {u.size} plant steps, expected "
-                            f"{(n - 1) * spc + 1}")
-        u_ticks = np.asarray(w.wind.u_m_s, dtype=float)
-        for a, b in _stretches(fit_ticks(omega, u_ticks, tsr_scale, plant)):
-            if b - a < MIN_SEGMENT_TICKS:
-                continue
-            edges = np.linspace(a, b, max(1, round((b - a) / seg_ticks)) + 1)
-            for c, e in zip(edges[:-1].round().astype(int), edges[1:].round().astype(int)):
-                seg_tick.append(tick0 + c)
-                seg_len.append(e - c)
-                seg_wind.append(wind0 + c * spc)
-                seg_window.append(j)
-        window_ticks.append((tick0, n))
-        omegas.append(omega)
-        currents.append(current)
-        winds.append(u)
-        wind_ticks.append(u_ticks)
-        tick0 += n
-        wind0 += u.size
-    omega = np.concatenate(omegas)
-    seg_tick_a = np.asarray(seg_tick, dtype=np.int64)
-    seg_len_a = np.asarray(seg_len, dtype=np.int64)
-    tick_segment = np.full(omega.size, -1, dtype=np.int64)
-    for g, (a, n) in enumerate(zip(seg_tick_a, seg_len_a)):
-        tick_segment[a:a + n] = g
-    valid = tick_segment >= 0
-    return FitData(np.where(np.isfinite(omega), omega, 0.0), np.concatenate(currents),
-                   np.concatenate(winds), np.concatenate(wind_ticks), seg_tick_a, seg_len_a,
-                   np.asarray(seg_wind, dtype=np.int64), np.asarray(seg_window, dtype=np.int64),
-                   np.maximum(omega[seg_tick_a], 0.0), valid, tick_segment, window_ticks, spc, dt)
-
-
-def knob_plant(values: np.ndarray, base: PlantParams | None = None) -> PlantParams:
-    """``base`` (nominal by default) with the knobs KNOBS set to ``values`` (in KNOBS order)."""
-    return twin_plant(dict(zip(KNOBS, (float(v) for v in values))), base)
-
-
-def simulate(data: FitData, plant: PlantParams, jacobian: bool = False
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """(omega_r per tick [rad/s], residual simulated - logged per tick (0 where not logged),
-    Jacobian of the residual with respect to KNOBS (ticks x 4) or None) of ``plant`` on every
-    segment.
-
-    Each segment's start speed is the value that minimises its squared residual: the logged
-    start plus one Gauss-Newton step along the start-speed sensitivity (exact for the small
-    offsets of sensor noise: the rotor is linear in them). The Jacobian is projected the same
-    way (variable projection, Kaufman's form), so it is that of the knobs alone.
-    """
-    n = data.omega.size
-    out = np.full(n, np.nan)
-    sens = np.zeros((n, D_SIZE))
-    if not data.n_segments:
-        return out, np.zeros(n), (np.zeros((n, len(KNOBS))) if jacobian else None)
-    rotor_segments(plant.pack(), data.wind, data.spc, data.dt, data.current, data.seg_tick,
-                   data.seg_len, data.seg_wind, data.omega_start, out, sens)
-    valid = data.valid
-    s = np.where(valid, sens[:, D_OMEGA0], 0.0)
-    den = np.add.reduceat(s * s, data.seg_tick)
-    den = np.where(den > 0, den, np.inf)
-
-    seg = np.maximum(data.tick_segment, 0)
-
-    def along_start(col: np.ndarray) -> np.ndarray:
-        """Per tick, the segment's least-squares coefficient of col on the sensitivity s (ticks
-        outside the segments: s = col = 0 there, so they add nothing to the sums)."""
-        return (np.add.reduceat(s * col, data.seg_tick) / den)[seg]
-
-    r = np.where(valid, out - data.omega, 0.0)
-    shift = along_start(r)
-    omega = out - shift * sens[:, D_OMEGA0]
-    r = r - shift * s
-    if not jacobian:
-        return omega, r, None
-    jac = np.empty((n, len(KNOBS)))
-    scale = (plant.j_r_kg_m2, plant.b_fr_nms_rad, 1.0, 1.0)
-    for j, (c, f) in enumerate(zip((D_J, D_B, D_CPAMP, D_TSR), scale)):
-        col = np.where(valid, sens[:, c] * f, 0.0)
-        jac[:, j] = col - along_start(col) * s
-    return omega, r, jac
 
 
 # ---- the identification ---------------------------------------------------------------------
@@ -601,59 +292,3 @@ def _simex(data: FitData, runs: list[LoggedRun], windows: list[Window], smoothin
               "estimates": [dict(zip(KNOBS, (x_fit + d).tolist()), lam=l)
                             for l, d in zip(lams, dx)]}
     return x, np.sqrt(se ** 2 + se_slope ** 2), record
-
-
-# ---- the fit figure -------------------------------------------------------------------------
-
-
-def fit_figure(twin: Twin, runs: list[LoggedRun], windows: list[Window],
-               path: str | Path | None = None, n_windows: int = 3, segment_s: float | None = None,
-               base: PlantParams | None = None) -> bytes:
-    """PNG: logged vs twin omega_r (and the nominal plant's, dashed) on ``n_windows`` windows
-    spread over ``windows``, each simulated as in the fit (segments restarted from their best
-    start speed; the segments the fit leaves out shaded); written to ``path`` when given.
-    Returns the PNG bytes."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    segment_s = segment_s or float(twin.fit.get("segment_s", SEGMENT_S))
-    pick = np.unique(np.linspace(0, len(windows) - 1, min(n_windows, len(windows)))
-                     .round().astype(int))
-    chosen = [windows[k] for k in pick]
-    data = fit_data(runs, chosen, segment_s, base, twin.knobs["tsr_scale"])
-    sim_twin, r_twin, _ = simulate(data, twin.plant_params(base))
-    sim_nom, r_nom, _ = simulate(data, base or PlantParams())
-    fig, axes = plt.subplots(len(chosen), 1, figsize=(10, 2.6 * len(chosen) + 0.6), squeeze=False)
-    for j, (ax, w, (a, n)) in enumerate(zip(axes[:, 0], chosen, data.window_ticks)):
-        t = w.start_s + np.arange(n) * DT_TICK_S
-        sl = slice(a, a + n)
-        ok = data.valid[sl]
-        rms_t = float(np.sqrt(np.mean(r_twin[sl][ok] ** 2))) if ok.any() else math.nan
-        rms_n = float(np.sqrt(np.mean(r_nom[sl][ok] ** 2))) if ok.any() else math.nan
-        ax.plot(t, data.omega[sl], ".", ms=1.5, color="0.55", label="logged")
-        ax.plot(t, sim_nom[sl], "--", lw=0.9, color="tab:red",
-                label=f"nominal plant (RMS {rms_n:.3f} rad/s)")
-        ax.plot(t, sim_twin[sl], lw=1.0, color="tab:blue",
-                label=f"twin (RMS {rms_t:.3f} rad/s)")
-        for g in np.flatnonzero(data.seg_window == j):
-            ax.axvline(w.start_s + (data.seg_tick[g] - a) * DT_TICK_S, color="0.85", lw=0.5)
-        for c, e in _stretches(~data.valid[sl]):
-            ax.axvspan(t[c], t[e - 1] + DT_TICK_S, color="tab:orange", alpha=0.15, lw=0)
-        ax.set_ylabel("omega_r [rad/s]")
-        ax.set_title(f"run {w.run}, {w.start_s:g} .. {w.start_s + w.duration_s:g} s "
-                     f"({segment_s:g} s segments; shaded: not fitted, fit_ticks)",
-                     fontsize=9)
-        ax.legend(fontsize=7, loc="upper right")
-    axes[-1, 0].set_xlabel("simulated time [s]")
-    knobs = ", ".join(f"{k} {twin.knobs[k]:.4g}+-{twin.se[k]:.2g}" for k in KNOBS)
-    fig.suptitle(f"twin: {knobs}", fontsize=9)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    png = buf.getvalue()
-    if path is not None:
-        Path(path).write_bytes(png)
-    return png

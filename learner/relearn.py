@@ -65,7 +65,7 @@ from controller.thetas import load_theta, shipped_theta_path
 from controller.twin import kw2_twin_policy
 from dbc.errors import SpecError
 from learner.diagnostics import chain_diagnostics, trace_plot
-from learner.identify import Twin, identify
+from learner.identify import identify
 from learner.logwindows import (
     DT_TICK_S,
     LoggedRun,
@@ -85,6 +85,7 @@ from learner.train import (
     save_chains,
     select_chain,
 )
+from learner.twin import Twin
 from plant_emulator.params import PlantParams
 
 if TYPE_CHECKING:

@@ -34,7 +34,7 @@ class WindPerturber:
 
     For each run, the contiguous stretches of logged U_w that hold a window are filtered with
     their own gain (:func:`wind_gain` of the logged readings, ``smoothing`` as the windows were
-    cut); :meth:`winds` returns the windows' winds, concatenated as learner.identify.fit_data
+    cut); :meth:`winds` returns the windows' winds, concatenated as learner.fit_data.fit_data
     concatenates them, with extra white noise of SD ``extra_sd`` [m/s] added to the readings.
     """
 

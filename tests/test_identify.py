@@ -15,18 +15,13 @@ import numpy as np
 import pytest
 
 from dbc.errors import SpecError
-from learner.identify import (
-    ACCURACY_KNOBS,
-    KNOBS,
-    Twin,
-    fit_data,
-    fit_figure,
-    fit_ticks,
-    identify,
-)
+from learner.fit_data import fit_data, fit_ticks
+from learner.fit_figure import fit_figure
+from learner.identify import ACCURACY_KNOBS, identify
 from learner.logsignals import run_from_scenario, window_signals
 from learner.logwindows import cut_windows
 from learner.simulator import Scenario
+from learner.twin import KNOBS, Twin
 from plant_emulator.params import PlantParams
 
 AGED = "inertia=1.3,cp_amp=0.9,tsr_scale=1.15,friction=2"

@@ -20,11 +20,11 @@ from bench.cli import main
 from controller.specs import parse_controller
 from controller.twin import TWIN_FORMAT, TWIN_KNOBS, TWIN_VERSION
 from learner import relearn as relearn_module
-from learner.identify import Twin
 from learner.logwindows import cut_windows, group_logs, read_run
 from learner.relearn import GUARD_SEEDS
 from learner.reward import RewardSettings, RolloutTarget
 from learner.simulator import Scenario
+from learner.twin import Twin
 from plant_emulator.params import PlantParams
 
 WIND = "dryden:seed=1000"
