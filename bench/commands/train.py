@@ -5,7 +5,7 @@ or with --algo ddpg the paper's DDPG baseline (stable-baselines3 on the VAWT-v0 
                 [--policy paper|rich] [--reward paper|energy] [--adaptive] [--step S] [--q Q]
                 [--init THETA.json] [--noise on|off] [--ship]
     bench train --algo ddpg [--episodes N] [--episode-seconds S] [--seed N] [--out DIR]
-                [--reward energy|paper] [--ship]
+                [--reward energy|paper] [--count-ke] [--noise-min S] [--ship]
 
 Stage 1: step 8 m/s, 150 s, from theta_S0. Stage 2: sine 10 + 2 sin(0.2 t), 150 s, from theta_S1
 (this run's, else --init, else DIR/theta_S1.json, else the shipped one). Stage 3: site adaptation
