@@ -24,7 +24,7 @@ from numba import njit
 
 from controller.dp import backward_pass
 from plant_emulator.params import P_SIZE
-from plant_emulator.wind import WIND_MAX_M_S
+from plant_emulator.wind_checks import WIND_MAX_M_S
 
 # prm = [i_max [A], n_stages, stage [ticks], replan [ticks], d_omega [rad/s], ramp_s [s],
 #        ke_weight, dt_ctrl [s], n_sub, j_trip, j_reset, w_safe [rad/s],

@@ -41,7 +41,8 @@ from plant_emulator.params import (
     check_seed,
 )
 from plant_emulator.plant import NumericalFailure, metrics_from
-from plant_emulator.wind import Wind, check_wind_samples, parse_wind
+from plant_emulator.wind import Wind, parse_wind
+from plant_emulator.wind_checks import check_wind_samples
 
 # trace columns (one row per control tick, values at the start of the period)
 TRACE_COLUMNS = ("t_s", "u_w_m_s", "omega_rad_s", "i_l_a", "v_l_v", "i_ref_a", "p_aero_w",

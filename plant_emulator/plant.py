@@ -34,7 +34,7 @@ from plant_emulator.kernels import (
 )
 from plant_emulator.noise import NoiseStream
 from plant_emulator.params import P_J, PlantParams, check_seed
-from plant_emulator.wind import check_wind_samples
+from plant_emulator.wind_checks import check_wind_samples
 
 FAULT_NAMES = {F_OVERSPEED: "overspeed", F_OVERVOLTAGE: "overvoltage",
                F_CMD_TIMEOUT: "command_timeout"}

@@ -22,20 +22,19 @@ from dbc.errors import SpecError
 from learner.simulator import Scenario
 from plant_emulator.params import KNOB_RANGES, P_J, PlantParams
 from plant_emulator.plant import BALANCE_TOLERANCE, NumericalFailure, energy_balance
-from plant_emulator.wind import (
+from plant_emulator.turbulence import (
     _HIGH_ALT_SIGMA_FT_S,
     DRYDEN_SCALE_RANGE,
     DRYDEN_TS_RANGE_S,
     DRYDEN_V_RANGE_M_S,
     DRYDEN_W20_RANGE_M_S,
-    FILE_MAX_FALL_M_S2,
     FT_M,
     KAIMAL_MEAN_RANGE_M_S,
     KAIMAL_TI_RANGE,
     KAIMAL_Z_RANGE_M,
-    SINE_OMEGA_MAX_RAD_S,
-    WIND_MAX_M_S,
 )
+from plant_emulator.wind import FILE_MAX_FALL_M_S2, SINE_OMEGA_MAX_RAD_S
+from plant_emulator.wind_checks import WIND_MAX_M_S
 from tests.conftest import constant_current_policy
 
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")  # issue 14, item 6

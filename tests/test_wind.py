@@ -11,7 +11,8 @@ import pytest
 from scipy.signal import welch
 
 from dbc.errors import SpecError
-from plant_emulator.wind import FT_M, parse_wind
+from plant_emulator.turbulence import FT_M
+from plant_emulator.wind import parse_wind
 
 SPECS = ["step:10", "sine:10,2,0.2", "dryden:seed=3", "kaimal:mean=8,ti=0.25,seed=1"]
 
