@@ -31,7 +31,7 @@ from pathlib import Path
 
 from dbc.errors import SpecError
 from learner.engine import Engine, LocalPool, using
-from learner.identify import Twin
+from learner.twin import Twin
 from learner.relearn import RelearnConfig, relearn
 from learner.simulator import Scenario
 from plant_emulator.params import PlantParams

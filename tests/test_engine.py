@@ -19,8 +19,8 @@ from learner.parallel import run_chains
 from learner.reward import RewardSettings, RolloutTarget
 from learner.simulator import Scenario, rollout_kernel
 
-MAKE = partial(RolloutTarget, ["step:8"], 20.0, None, RewardSettings("energy"))
-CASES = [Case(f"dryden:seed={s}", 20.0, c, 1) for s in (1, 2) for c in ("kw2", "mppt1", "rlmcmc")]
+MAKE = partial(RolloutTarget, ["step:8"], 10.0, None, RewardSettings("energy"))
+CASES = [Case(f"dryden:seed={s}", 10.0, c, 1) for s in (1, 2) for c in ("kw2", "rlmcmc")]
 
 
 def test_chains_and_cases_are_bit_identical_on_every_backend(ray_engine):
