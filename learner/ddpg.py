@@ -75,6 +75,7 @@ class DdpgConfig:
     buffer_size: int = 10_000
     tau: float = 1e-3
     learning_starts: int = 64
+    n_steps: int = 1
     net_arch: tuple[int, ...] = (64, 64)
     eval_every: int = 10
     progress: bool = True
@@ -197,6 +198,7 @@ def make_model(cfg: DdpgConfig, env) -> tuple[PaperDDPG, OrnsteinUhlenbeckAction
     model = PaperDDPG("MlpPolicy", env, learning_rate=cfg.actor_lr, gamma=cfg.gamma,
                       batch_size=cfg.batch_size, buffer_size=cfg.buffer_size, tau=cfg.tau,
                       learning_starts=cfg.learning_starts, train_freq=1, gradient_steps=1,
+                      n_steps=cfg.n_steps,
                       action_noise=noise, seed=cfg.seed, device="cpu", verbose=0,
                       policy_kwargs={"net_arch": list(cfg.net_arch)})
     model.critic_lr = cfg.critic_lr

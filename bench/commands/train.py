@@ -51,6 +51,10 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--noise-min", type=float, default=None,
                    help="--algo ddpg: floor of the decaying OU sigma (MATLAB's VarianceMin, "
                         "default 0)")
+    p.add_argument("--tau", type=float, default=None,
+                   help="--algo ddpg: target smoothing factor (default 1e-3, MATLAB's)")
+    p.add_argument("--n-steps", type=positive_int, default=None,
+                   help="--algo ddpg: n-step returns of the critic's target (default 1)")
     p.add_argument("--count-ke", action="store_true",
                    help="--algo ddpg, energy reward: count the rotor's kinetic energy change too")
     p.add_argument("--iterations", type=int, default=None,
@@ -89,7 +93,7 @@ def run(args) -> int:
 
     if args.algo == "ddpg":
         return run_ddpg(args)
-    for name in ("episodes", "episode_seconds", "count_ke", "noise_min"):
+    for name in ("episodes", "episode_seconds", "count_ke", "noise_min", "tau", "n_steps"):
         if getattr(args, name) not in (None, False):
             raise SpecError(f"--{name.replace('_', '-')} is an option of --algo ddpg")
     if args.stage is None:
@@ -128,6 +132,11 @@ def run_ddpg(args) -> int:
         if not 0.0 <= args.noise_min <= cfg.noise_sigma:
             raise SpecError(f"--noise-min must be within 0 .. {cfg.noise_sigma:g}")
         cfg.noise_min = args.noise_min
+    if args.tau is not None:
+        if not 0.0 < args.tau <= 1.0:
+            raise SpecError(f"--tau must be within 0 .. 1, got {args.tau:g}")
+        cfg.tau = args.tau
+    cfg.n_steps = args.n_steps or cfg.n_steps
     with writing(outputs):
         doc = train_ddpg(cfg, out)
         if args.ship:
@@ -151,6 +160,10 @@ def _ddpg_argv(args) -> str:
     parts += ["--count-ke"] * args.count_ke
     if args.noise_min is not None:
         parts.append(f"--noise-min {args.noise_min:g}")
+    if args.tau is not None:
+        parts.append(f"--tau {args.tau:g}")
+    if args.n_steps is not None:
+        parts.append(f"--n-steps {args.n_steps}")
     return " ".join(parts + ["--ship"] * args.ship)
 
 
