@@ -18,7 +18,6 @@ import logging
 import threading
 import time
 from collections import Counter
-from dataclasses import asdict, dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, Mapping
@@ -29,6 +28,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType, Writer
 
 from bench import __version__
+from bench.recorder_stats import RecorderStats
 from dbc.mcap_format import (
     RAW_SCHEMA_NAME,
     TOPIC_PREFIX,
@@ -51,32 +51,6 @@ RECEIVE_BUFFER_BYTES = 8 * MIB
 _JSON = json.JSONEncoder(separators=(",", ":"), check_circular=False, allow_nan=False).encode
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE,
                 None: CompressionType.NONE, "": CompressionType.NONE}
-
-@dataclass
-class RecorderStats:
-    """What the recorder saw. ``frames`` = raw frames written; ``decoded`` = frames on a decoded
-    channel; ``unknown_id`` = frames whose ID is not in the DBC; ``decode_errors`` = frames of a known
-    ID that did not decode (wrong length, cantools error, value outside min/max, by ``reasons``);
-    error and remote frames are raw only. ``frames_on_disk`` = raw frames inside finished chunks
-    (what survives a SIGKILL); ``write_errors`` = frames lost to I/O errors (RecorderListener)."""
-
-    frames: int = 0
-    decoded: int = 0
-    unknown_id: int = 0
-    decode_errors: int = 0
-    reasons: Counter = field(default_factory=Counter)
-    error_frames: int = 0
-    remote_frames: int = 0
-    write_errors: int = 0
-    frames_on_disk: int = 0
-    bytes_on_disk: int = 0
-    chunks: int = 0
-    files: list[str] = field(default_factory=list)
-
-    def as_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["reasons"] = dict(self.reasons)
-        return d
 
 
 class _UnbufferedFile:

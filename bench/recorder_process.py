@@ -16,7 +16,8 @@ from typing import Any
 import can
 import cantools
 
-from bench.recorder import MIB, RECEIVE_BUFFER_BYTES, McapRecorder, RecorderListener, RecorderStats
+from bench.recorder import MIB, RECEIVE_BUFFER_BYTES, McapRecorder, RecorderListener
+from bench.recorder_stats import RecorderStats
 from dbc.bus import grow_receive_buffer, refuse_interface
 from dbc.errors import SpecError
 
