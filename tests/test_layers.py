@@ -116,6 +116,16 @@ def test_the_project_keeps_its_layers():
     assert check(ROOT) == []
 
 
+MAX_MODULE_LINES = 400  # docs/architecture.md: a module over this holds more than one job
+
+
+def test_no_module_is_over_400_lines():
+    long = {str(path.relative_to(ROOT)): n for layer in LAYERS
+            for path in sorted((ROOT / layer).rglob("*.py"))
+            if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES}
+    assert long == {}, f"split along their jobs (docs/architecture.md): {long}"
+
+
 @pytest.fixture
 def tree(tmp_path):
     """A copy of the five packages' layout with one clean module each."""
