@@ -3,7 +3,7 @@
     bench fleet make --turbines N --out DIR [--seed S] [--minutes M] [engine options]
     bench fleet relearn DIR [DIR ...] --out OUT [--theta IN.json|rlmcmc] [--heldout-wind SPEC]
                         [--iterations N] [--chains K] [--seed N] [...] [engine options]
-    bench fleet perf --out DIR [--rollouts N] [--duration S] [--json]
+    bench fleet perf --out DIR [--winds W] [--duration S] [--json]
 
 make: N simulated aged turbines, each a bus run with its MCAP log (bench/fleet_make.py).
 relearn: each turbine's twin identified and its theta relearned from its logs as `bench relearn`
@@ -57,6 +57,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     rel.add_argument("--no-progress", action="store_true")
     rel.add_argument("--json", action="store_true", help="report.json's object on stdout")
     rel.set_defaults(func=run_relearn)
+    perf = sub.add_parser("perf", help="the engines' measured costs (a sweep on 1 and 2 Ray "
+                                       "workers, Ray's cost per job)")
+    perf.add_argument("--out", required=True, metavar="DIR", help="the sweeps and perf.json")
+    perf.add_argument("--winds", type=positive_int, default=10,
+                      help="Dryden winds; rollouts = 4 controllers x winds x 5 seeds (200)")
+    perf.add_argument("--duration", type=positive_number("s"), default=150.0, metavar="S",
+                      help="simulated seconds per rollout (150)")
+    perf.add_argument("--json", action="store_true", help="perf.json's object on stdout")
+    perf.set_defaults(func=run_perf)
 
 
 def _engine_words(args: argparse.Namespace) -> list[str]:
@@ -161,3 +170,38 @@ def run_relearn(args: argparse.Namespace) -> int:
         print(f"fleet relearn: {report['relearned']} relearned, {report['kept']} kept, "
               f"{report['skipped']} skipped; report {out / 'report.md'}")
     return 0 if report["relearned"] + report["kept"] else 1
+
+
+def run_perf(args: argparse.Namespace) -> int:
+    import json
+    import sys
+    from pathlib import Path
+
+    out = Path(args.out)
+    with writing([Output("--out", out, "dir", writes=("perf.json",))]):
+        try:
+            from bench.fleet_perf import measure
+        except ImportError:
+            from dbc.errors import SpecError
+
+            raise SpecError("bench fleet perf needs Ray: pip install -e '.[fleet]'") from None
+        r = measure(out, args.winds, args.duration)
+    if args.json:
+        sys.stdout.write(json.dumps(r) + "\n")
+        return 0
+    for name, runs in (("ray", r["ray"]), ("local", r["local"])):
+        for n, e in runs.items():
+            extra = (f" (start {e['start_s']:.1f} s, warm-up {e['warm_s']:.1f} s apart)"
+                     if name == "ray" else "")
+            print(f"fleet perf: {name} x {n}: {e['ran']} rollouts of {r['duration_s']:g} s in "
+                  f"{e['jobs']} jobs, wall {e['wall_s']:.2f} s, in the workers "
+                  f"{e['task_s']:.2f} s{extra}")
+    print(f"fleet perf: speed-up 2 vs 1 worker: ray {r['speedup_ray_2_vs_1']:.2f}x, local "
+          f"{r['speedup_local_2_vs_1']:.2f}x; one rollout {r['rollout_s'] * 1e3:.1f} ms")
+    e = r["ray"][2]
+    print(f"fleet perf: ray per job: {e['noop_job_s'] * 1e3:.2f} ms (no-op jobs, 2 slots), "
+          f"round trip {e['round_trip_s'] * 1e3:.2f} ms; in the 1-worker sweep "
+          f"{r['overhead_per_job_s_ray_1'] * 1e3:.1f} ms per job beyond its rollouts")
+    print(f"fleet perf: Ray listened on {', '.join(e['listeners']) or '(ss not found)'}")
+    print(f"fleet perf: {out / 'perf.json'}")
+    return 0
