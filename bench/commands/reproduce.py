@@ -1,19 +1,22 @@
 """`bench reproduce`: the evaluation protocol of the spec as report.md, PNG figures, results.json.
 
     bench reproduce [--out DIR] [--quick] [--thetas DIR] [--extra NAME=THETA.json ...]
-                    [--oracle auto|all|none] [--processes N]
+                    [--oracle auto|all|none] [--processes N] [--engine local|ray]
+                    [--ray-address HOST:PORT]
 
 Step 10 m/s onset (rlmcmc(theta_S2) vs mppt1 vs kw2 vs oracle), the paper's Dryden wind with its
 efficiency table (ratios to the oracle), the 10-seed energy-error table (seeds 1..10, 600 s),
 S0/S1/S2/S3 side by side, held-out Dryden and gusty Kaimal winds vs kw2 and the oracle, and the
 paper's numbers beside ours. --quick: 200 s winds, 3 seeds, the oracle on a few cases only.
 --oracle auto: the oracle (a DP, ~1 min per 600 s wind) on every 10-seed case and six held-out
-winds in the full protocol; all: everywhere; none: skip it.
+winds in the full protocol; all: everywhere; none: skip it. --engine ray runs the rollouts as
+Ray tasks (docs/fleet.md); the results are the same.
 """
 
 from __future__ import annotations
 
 from bench.commands.common import Output, positive_int, writing
+from bench.commands.engines import add_engine_args, engine_from_args
 
 REPORT_FILES = ("report.md", "results.json", "onset_step10.png", "dryden_seed1.png",
                 "ten_seeds_energy_error.png")
@@ -35,6 +38,7 @@ def add_subparser(subparsers) -> None:
                    help="another theta to report beside the stages (e.g. rich=out/rich/theta_S3.json)")
     p.add_argument("--oracle", choices=["auto", "all", "none"], default="auto")
     p.add_argument("--processes", type=positive_int, default=None)
+    add_engine_args(p, workers=False)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -44,6 +48,7 @@ def run(args) -> int:
 
     from controller.thetas import DATA_DIR, load_theta
     from dbc.errors import SpecError
+    from learner.engine import using
     from learner.report import reproduce
 
     extra = {}
@@ -67,7 +72,8 @@ def run(args) -> int:
     if not stages[1].exists():
         raise SpecError(f"no theta_S2.json in {theta_dir} (run `bench train --stage all` first)")
     out = [Output("--out", args.out, "dir", writes=REPORT_FILES)]
-    with writing(out, [*stages, *extra.values()]):
+    with writing(out, [*stages, *extra.values()]), \
+            engine_from_args(args, args.processes) as engine, using(engine):
         r = reproduce(Path(args.out), quick=args.quick,
                       theta_dir=Path(args.thetas) if args.thetas else None, extra=extra,
                       processes=args.processes, progress=not args.no_progress,
