@@ -5,10 +5,11 @@ stable-baselines3 actor as plain arrays, so the controller evaluates it with num
 (controller/actor_kernel.py) and never imports torch:
 
     {"policy": "ddpg-mlp", "version": N, "obs_offset": [6], "obs_scale": [6],
-     "layers": [{"weight": [[...], ...], "bias": [...]}, ...], ...provenance}
+     "layers": [{"weight": [[...], ...], "bias": [...]}, ...], "cut_in_rad_s": W, ...provenance}
 
 The first layer takes the 6 normalised estimator outputs, the last gives 1 value (tanh, the
-normalised action); hidden layers use ReLU. The observation's normalisation is the env's
+normalised action); hidden layers use ReLU. ``cut_in_rad_s`` (optional, default 0: none) is the
+cut-in guard of the paper's P&O: I_L_ref = 0 while the measured omega_r is below it. The observation's normalisation is the env's
 (OBS_OFFSET, OBS_SCALE below: the centre and half-width of the paper's RBFNN input ranges).
 """
 
@@ -32,6 +33,7 @@ N_OBS = 6
 WIDTH_MAX = 1024                 # neurons per layer
 LAYERS_MAX = 8
 VALUE_MAX = 1.0e6                # |weight|, |bias|: far beyond it the sums could overflow
+CUT_IN_MAX = 40.0                # rad/s: the overspeed trip
 # observation = (estimate - OBS_OFFSET) * OBS_SCALE: each RBFNN input range mapped to -1 .. 1
 OBS_OFFSET = np.array([0.5 * (lo + hi) for lo, hi in RBF_RANGES])
 OBS_SCALE = np.array([2.0 / (hi - lo) for lo, hi in RBF_RANGES])
@@ -122,14 +124,17 @@ def load_actor(path: str | Path) -> tuple[list[tuple[np.ndarray, np.ndarray]], d
     scale = _matrix(fail, "obs_scale", doc["obs_scale"], N_OBS, None)
     if np.any(scale <= 0.0):
         raise fail("obs_scale values must be > 0")
+    cut_in = doc.get("cut_in_rad_s", 0.0)
+    if _kind(cut_in) != "a number" or not 0.0 <= cut_in <= CUT_IN_MAX:
+        raise fail(f"'cut_in_rad_s' must be a number 0 .. {CUT_IN_MAX:g} rad/s")
     return out, doc
 
 
 def actor_prm(layers: list[tuple[np.ndarray, np.ndarray]], offset: np.ndarray,
-              scale: np.ndarray, i_max_a: float) -> np.ndarray:
+              scale: np.ndarray, i_max_a: float, cut_in_rad_s: float = 0.0) -> np.ndarray:
     """The kernel's parameter array (controller/actor_kernel.py layout)."""
     sizes = [N_OBS] + [w.shape[0] for w, _ in layers]
-    parts = [np.array([i_max_a, len(layers), *sizes], dtype=float), offset, scale]
+    parts = [np.array([i_max_a, cut_in_rad_s, len(layers), *sizes], dtype=float), offset, scale]
     for w, b in layers:
         parts += [np.ascontiguousarray(w, dtype=float).ravel(), np.asarray(b, dtype=float)]
     return np.concatenate(parts)
@@ -137,10 +142,10 @@ def actor_prm(layers: list[tuple[np.ndarray, np.ndarray]], offset: np.ndarray,
 
 def layers_policy(layers: list[tuple[np.ndarray, np.ndarray]], plant: PlantParams | None = None,
                   offset: np.ndarray = OBS_OFFSET, scale: np.ndarray = OBS_SCALE,
-                  name: str = "ddpg", version: int = 0) -> Policy:
+                  name: str = "ddpg", version: int = 0, cut_in_rad_s: float = 0.0) -> Policy:
     """An actor's layers [(W_l, b_l), ...] as a policy (KIND_ACTOR): I_L_ref = (a + 1) / 2 *
-    I_max [A], I_max of ``plant``."""
-    prm = actor_prm(layers, offset, scale, (plant or PlantParams()).i_max_a)
+    I_max [A], I_max of ``plant``, 0 below ``cut_in_rad_s``."""
+    prm = actor_prm(layers, offset, scale, (plant or PlantParams()).i_max_a, cut_in_rad_s)
     return Policy(name, KIND_ACTOR, prm, uses_estimator=True, version=version)
 
 
@@ -149,7 +154,8 @@ def actor_policy(path: str | Path, plant: PlantParams | None = None,
     """The actor of a file as a policy (:func:`layers_policy`)."""
     layers, doc = load_actor(path)
     return layers_policy(layers, plant, np.asarray(doc["obs_offset"], dtype=float),
-                         np.asarray(doc["obs_scale"], dtype=float), name, int(doc["version"]))
+                         np.asarray(doc["obs_scale"], dtype=float), name, int(doc["version"]),
+                         float(doc.get("cut_in_rad_s", 0.0)))
 
 
 def shipped_actor_path() -> Path:

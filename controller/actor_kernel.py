@@ -7,11 +7,11 @@ I_L_ref [A]:
     x = (est - offset) * scale                       (the Gymnasium env's observation)
     h_0 = x,  h_l = relu(W_l h_(l-1) + b_l)           (hidden layers)
     a = tanh(W_L h_(L-1) + b_L)  in [-1, 1]          (the normalised action)
-    I_L_ref = (a + 1) / 2 * I_max
+    I_L_ref = (a + 1) / 2 * I_max, and 0 while the measured omega_r < cut_in [rad/s]
 
-Layout of ``prm`` (built by controller/actor.py from an actor file):
+(the cut-in guard of the paper's P&O, controller/kernels.py ``_mppt``; 0 disables it). Layout of ``prm`` (built by controller/actor.py from an actor file):
 
-    [i_max [A], n_lin (linear layers, hidden + output), sizes s_0 .. s_n_lin (s_0 = 6 inputs,
+    [i_max [A], cut_in [rad/s], n_lin (linear layers, hidden + output), sizes s_0 .. s_n_lin (s_0 = 6 inputs,
      s_n_lin = 1 output), offset (s_0), scale (s_0), then per layer W_l (s_l x s_(l-1),
      row-major: one row per output) and b_l (s_l)]
 """
@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-ACT_IMAX, ACT_NLIN, ACT_SIZE0 = range(3)
+ACT_IMAX, ACT_CUTIN, ACT_NLIN, ACT_SIZE0 = range(4)
 
 
 @njit(cache=True)
@@ -57,6 +57,9 @@ def actor_output(prm: np.ndarray, est: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def actor_step(prm: np.ndarray, est: np.ndarray) -> float:
-    """I_L_ref [A] = (a + 1) / 2 * I_max (policy_step clips it to [0, I_max])."""
+def actor_step(prm: np.ndarray, z: np.ndarray, est: np.ndarray) -> float:
+    """I_L_ref [A] = (a + 1) / 2 * I_max, 0 below the cut-in speed (z[1], the measured
+    omega_r); policy_step clips it to [0, I_max]."""
+    if z[1] < prm[ACT_CUTIN]:
+        return 0.0
     return 0.5 * (actor_output(prm, est) + 1.0) * prm[ACT_IMAX]

@@ -124,7 +124,7 @@ def policy_step(kind: int, prm: np.ndarray, st: np.ndarray, tick: int, z: np.nda
     elif kind == KIND_MPC:
         out = mpc_step(prm, st, tick, z, est)
     elif kind == KIND_ACTOR:
-        out = actor_step(prm, est)
+        out = actor_step(prm, z, est)
     else:
         out = _table(prm, tick, z[1])
     return _clip(out, prm[0])

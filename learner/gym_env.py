@@ -19,6 +19,8 @@ the bus's 1 mA as the controller does.
   electrical power (``count_ke``: plus the change of the rotor's kinetic energy, same units);
   ``"paper"``: -q s^2, s = (P_star - P_aero) / P_star(10 m/s) at the end of the period
   (learner/reward.py's normalisation); times ``q`` (default 1);
+- ``cut_in_rad_s``: the command is 0 while the measured omega_r is below it (the cut-in guard
+  of the paper's P&O, which the exported actor keeps: controller/actor_kernel.py);
 - terminated on a protection trip (overspeed protection active, or a fault bit: over-voltage),
   truncated at the wind's end;
 - ``omega0_range=(lo, hi)``: every reset draws the rotor's initial speed uniformly from it
@@ -128,6 +130,7 @@ class VAWTEnv(gym.Env):
         q: reward weight (default 1).
         count_ke: energy reward: count the change of the rotor's kinetic energy too.
         omega0_range: (lo, hi) [rad/s] of the initial rotor speed drawn per reset, or None.
+        cut_in_rad_s: the cut-in guard [rad/s] (0: none).
     """
 
     metadata = {"render_modes": []}
@@ -135,7 +138,8 @@ class VAWTEnv(gym.Env):
     def __init__(self, wind: str | Wind | None = None, plant: PlantParams | str = "",
                  reward: str = "energy", duration_s: float = DEFAULT_EPISODE_S,
                  noise_seed: int | None = None, noise: bool = True, q: float = 1.0,
-                 count_ke: bool = False, omega0_range: tuple[float, float] | None = None):
+                 count_ke: bool = False, omega0_range: tuple[float, float] | None = None,
+                 cut_in_rad_s: float = 0.0):
         if reward not in REWARD_CODES:
             raise SpecError(f"unknown reward {reward!r} ({', '.join(REWARD_CODES)})")
         self.plant = (PlantParams.from_knobs(plant, noise=noise) if isinstance(plant, str)
@@ -144,6 +148,7 @@ class VAWTEnv(gym.Env):
         self.reward_name, self.mode, self.q = reward, REWARD_CODES[reward], float(q)
         self.count_ke = bool(count_ke)
         self.omega0_range = omega0_range
+        self.cut_in = float(cut_in_rad_s)
         self.episode_plant = self.plant
         self.i_max = self.plant.i_max_a
         self.i_quant = self.plant.quant.i_ref_a
@@ -192,7 +197,8 @@ class VAWTEnv(gym.Env):
         """Hold I_L_ref = (a + 1) / 2 * I_max (a clipped to -1 .. 1, rounded to 1 mA) for one
         control period. info at the episode's end: the run's metrics (simulate's keys)."""
         a = min(max(float(action[0]), -1.0), 1.0)
-        i_ref = round(0.5 * (a + 1.0) * self.i_max / self.i_quant) * self.i_quant
+        i_ref = (0.0 if self.z[1] < self.cut_in else
+                 round(0.5 * (a + 1.0) * self.i_max / self.i_quant) * self.i_quant)
         p, u, spc, dt = self._args
         sd, draws, quant, ex, f, gains, n_gain = self._sensors
         r = env_step(p, u, spc, dt, self.tick, i_ref, self.state, self.acc, sd, draws, quant, ex,

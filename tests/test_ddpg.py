@@ -22,7 +22,7 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 
-from controller.actor import OBS_OFFSET, OBS_SCALE, layers_policy, load_actor
+from controller.actor import OBS_OFFSET, OBS_SCALE, SHIPPED_ACTOR, layers_policy, load_actor
 from controller.actor_kernel import actor_output
 from controller.kernels import policy_step
 from controller.policies import kw2_policy
@@ -196,3 +196,12 @@ def test_bad_train_input_is_one_line_exit_2(tmp_path, cli, argv, needle):
     status, out, err = cli("train", *[a.format(file=tmp_path / "file.txt") for a in argv])
     lines = err.strip().splitlines()
     assert status == 2 and len(lines) == 1 and needle in lines[0], err
+
+
+def test_the_shipped_actor_loads_with_its_provenance():
+    if not SHIPPED_ACTOR.exists():
+        pytest.skip("no actor shipped (bench train --algo ddpg --ship)")
+    layers, doc = load_actor(SHIPPED_ACTOR)
+    assert doc["command"].startswith("bench train --algo ddpg") and "seed" in doc
+    assert doc["episodes"] == 300 and doc["env_steps"] > 0 and doc["wall_s"] > 0
+    assert " /" not in doc["command"] and '"/' not in SHIPPED_ACTOR.read_text()  # relative only

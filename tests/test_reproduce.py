@@ -6,6 +6,8 @@ import json
 
 import pytest
 
+from controller.actor import SHIPPED_ACTOR
+
 
 def test_reproduce_small_protocol_writes_report(tmp_path):
     from learner.report import reproduce
@@ -25,6 +27,9 @@ def test_reproduce_small_protocol_writes_report(tmp_path):
     for png in ("onset_step10.png", "dryden_seed1.png", "ten_seeds_energy_error.png"):
         assert (tmp_path / png).stat().st_size > 5000
     assert doc["learning_check"]["S2"]["S0"] is True
+    if SHIPPED_ACTOR.exists():  # the DDPG baseline's rows (docs/ddpg.md)
+        assert "ddpg" in doc["ten_seeds"] and "ddpg" in doc["dryden_paper_wind"]
+        assert "The DDPG baseline" in text and doc["training_cost"]["ddpg"]["env_steps"] > 0
 
 
 def test_reproduce_bad_input_is_one_line_exit_2(tmp_path, capsys):

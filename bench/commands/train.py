@@ -53,6 +53,9 @@ def add_subparser(subparsers) -> None:
                         "default 0)")
     p.add_argument("--tau", type=float, default=None,
                    help="--algo ddpg: target smoothing factor (default 1e-3, MATLAB's)")
+    p.add_argument("--cut-in", type=float, default=None, metavar="W",
+                   help="--algo ddpg: I_L_ref = 0 below this measured omega_r [rad/s], in "
+                        "training and in the actor (default 5, mppt1's guard; 0: none)")
     p.add_argument("--n-steps", type=positive_int, default=None,
                    help="--algo ddpg: n-step returns of the critic's target (default 1)")
     p.add_argument("--count-ke", action="store_true",
@@ -93,7 +96,8 @@ def run(args) -> int:
 
     if args.algo == "ddpg":
         return run_ddpg(args)
-    for name in ("episodes", "episode_seconds", "count_ke", "noise_min", "tau", "n_steps"):
+    for name in ("episodes", "episode_seconds", "count_ke", "noise_min", "tau", "n_steps",
+                 "cut_in"):
         if getattr(args, name) not in (None, False):
             raise SpecError(f"--{name.replace('_', '-')} is an option of --algo ddpg")
     if args.stage is None:
@@ -137,6 +141,10 @@ def run_ddpg(args) -> int:
             raise SpecError(f"--tau must be within 0 .. 1, got {args.tau:g}")
         cfg.tau = args.tau
     cfg.n_steps = args.n_steps or cfg.n_steps
+    if args.cut_in is not None:
+        if not 0.0 <= args.cut_in <= 30.0:
+            raise SpecError(f"--cut-in must be within 0 .. 30 rad/s, got {args.cut_in:g}")
+        cfg.cut_in_rad_s = args.cut_in
     with writing(outputs):
         doc = train_ddpg(cfg, out)
         if args.ship:
@@ -164,6 +172,8 @@ def _ddpg_argv(args) -> str:
         parts.append(f"--tau {args.tau:g}")
     if args.n_steps is not None:
         parts.append(f"--n-steps {args.n_steps}")
+    if args.cut_in is not None:
+        parts.append(f"--cut-in {args.cut_in:g}")
     return " ".join(parts + ["--ship"] * args.ship)
 
 
