@@ -16,7 +16,12 @@ and the default local pool never load it). docs/fleet.md has the measured costs.
   is 127.0.0.1 and every Ray server listens on loopback only (checked with ``ss -tlnp`` in
   docs/fleet.md and by tests/test_engine.py).
 - Quiet: the workers' output does not reach the terminal (``log_to_driver=False``), Ray's own
-  loggers log errors only.
+  loggers log errors only. ``ray.init`` replaces this process's SIGTERM handler (with an exit and
+  a stack dump); the handler before it is put back, so SIGTERM still stops a verb as Ctrl-C does
+  (docs/cli.md, exit status 143). The driver prints the errors Ray's processes publish (such
+  as "Task _job failed ... will be retried" after a worker died) straight to stdout, past any
+  logger, which would also spoil ``--json``; they go to the ``ray`` logger at WARNING instead
+  (:func:`_to_logger`), hidden at the ERROR level set here.
 - Failures: a job whose worker died (killed, out of memory) is retried by Ray (TASK_RETRIES);
   an exception raised by a job is raised again here as itself, not as Ray's wrapper.
 - Shared data goes once into the object store (``ray.put``); at most IN_FLIGHT_PER_SLOT jobs per
@@ -27,12 +32,15 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import socket
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import ray
 import ray._private.services as ray_services
+import ray._private.worker as ray_worker
 from ray.exceptions import RayTaskError
 
 from dbc.errors import SpecError
@@ -49,6 +57,13 @@ os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 @ray.remote(max_retries=TASK_RETRIES)
 def _job(fn: Callable[[Any, Any], Any], shared: Any, index: int, item: Any) -> tuple[int, Any]:
     return index, fn(shared, item)
+
+
+def _to_logger(data: dict, ignore_prefix: bool) -> None:
+    """Ray's ``print_to_stdstream`` for the messages its processes publish to the driver (with
+    ``log_to_driver=False`` nothing else is printed through it): to the ``ray`` logger."""
+    for line in data.get("lines", []):
+        logging.getLogger("ray").warning("(%s) %s", data.get("pid", "ray"), line)
 
 
 def probe(address: str) -> None:
@@ -86,6 +101,17 @@ class RayEngine:
             probe(self.address)
         if ray.is_initialized():
             return
+        main = threading.current_thread() is threading.main_thread()
+        sigterm = signal.getsignal(signal.SIGTERM) if main else None
+        try:
+            self._init()
+        finally:  # ray.init installs its own SIGTERM handlers (an exit, a stack dump): undone
+            if sigterm is not None:
+                signal.signal(signal.SIGTERM, sigterm)
+        self._started = True
+
+    def _init(self) -> None:
+        ray_worker.print_to_stdstream = _to_logger
         quiet = {"log_to_driver": False, "logging_level": logging.ERROR,
                  "configure_logging": True, "include_dashboard": False}
         if self.address:
@@ -97,7 +123,6 @@ class RayEngine:
                 ray.init(num_cpus=self.num_cpus, _node_ip_address=LOOPBACK, **quiet)
             finally:
                 ray_services.resolve_ip_for_localhost = resolve
-        self._started = True
 
     def close(self) -> None:
         """Shut down the Ray this engine started (its processes end with it)."""

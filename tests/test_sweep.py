@@ -100,7 +100,7 @@ def test_a_killed_ray_worker_loses_no_row_and_doubles_none(grid, tmp_path, cli, 
         stop.set()
         killer.join()
     assert killed, "no busy worker was seen"
-    assert err == ""  # nothing of Ray reaches the terminal, not even the dead worker
+    assert err == "" and "(raylet)" not in out  # nothing of Ray, not even the retry notice
     assert status == 0, err
     table = rows(tmp_path / "k")
     keys = [(r["controller_spec"], r["wind"], r["seed"], r["plant"]) for r in table]
