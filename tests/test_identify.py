@@ -173,8 +173,10 @@ def test_a_bus_log_reads_as_the_offline_run(tmp_path):
 
     knobs, wind, duration = "inertia=1.3,tsr_scale=0.8", "dryden:seed=1006", 10.0
     path = tmp_path / "bus.mcap"
-    run_bench(BenchSpec(wind, "rlmcmc", duration, plant=knobs, seed=3), resolve_bus("virtual"),
-              log=str(path))
+    # a tick that timed out would step with the held command: never on a loaded machine either
+    result = run_bench(BenchSpec(wind, "rlmcmc", duration, plant=knobs, seed=3,
+                                 lockstep_timeout_s=10.0), resolve_bus("virtual"), log=str(path))
+    assert result["command_timeouts"] == 0
     logged = read_run(group_logs([path])[0])
     offline = offline_run(knobs, duration, wind=wind, seed=3)
     assert logged.first_tick == 0 and logged.n_ticks == offline.n_ticks
