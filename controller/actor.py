@@ -35,8 +35,10 @@ LAYERS_MAX = 8
 VALUE_MAX = 1.0e6                # |weight|, |bias|: far beyond it the sums could overflow
 CUT_IN_MAX = 40.0                # rad/s: the overspeed trip
 # observation = (estimate - OBS_OFFSET) * OBS_SCALE: each RBFNN input range mapped to -1 .. 1
+# (a scale of 0 drops an input: DROP_ECHO, I_L and V_L, the echo of the last command)
 OBS_OFFSET = np.array([0.5 * (lo + hi) for lo, hi in RBF_RANGES])
 OBS_SCALE = np.array([2.0 / (hi - lo) for lo, hi in RBF_RANGES])
+DROP_ECHO = (2, 3)
 
 
 def _matrix(fail, where: str, value, rows: int | None, cols: int | None) -> np.ndarray:
@@ -122,8 +124,8 @@ def load_actor(path: str | Path) -> tuple[list[tuple[np.ndarray, np.ndarray]], d
         n_in = w.shape[0]
     offset = _matrix(fail, "obs_offset", doc["obs_offset"], N_OBS, None)
     scale = _matrix(fail, "obs_scale", doc["obs_scale"], N_OBS, None)
-    if np.any(scale <= 0.0):
-        raise fail("obs_scale values must be > 0")
+    if np.any(scale < 0.0):
+        raise fail("obs_scale values must be >= 0 (0 drops that input)")
     cut_in = doc.get("cut_in_rad_s", 0.0)
     if _kind(cut_in) != "a number" or not 0.0 <= cut_in <= CUT_IN_MAX:
         raise fail(f"'cut_in_rad_s' must be a number 0 .. {CUT_IN_MAX:g} rad/s")

@@ -77,6 +77,7 @@ class DdpgConfig:
     learning_starts: int = 64
     n_steps: int = 1
     cut_in_rad_s: float = 5.0
+    inputs: str = "six"
     net_arch: tuple[int, ...] = (64, 64)
     eval_every: int = 10
     progress: bool = True
@@ -151,7 +152,8 @@ class EpisodeBudget(BaseCallback):
 
     def validate(self) -> None:
         layers = actor_layers(self.model)
-        score = validation_score(layers, self.cfg.cut_in_rad_s)
+        score = validation_score(layers, self.cfg.cut_in_rad_s,
+                                 self.training_env.envs[0].unwrapped.scale)
         self.validations.append({"episode": self.episodes, "steps": self.num_timesteps,
                                  "score": score})
         if self.best is None or score > self.best[0]:
@@ -174,18 +176,18 @@ def actor_layers(model: DDPG) -> list[tuple[np.ndarray, np.ndarray]]:
             for m in mu if isinstance(m, torch.nn.Linear)]
 
 
-def validation_score(layers, cut_in_rad_s: float = 0.0) -> float:
+def validation_score(layers, cut_in_rad_s: float = 0.0, scale: np.ndarray = OBS_SCALE) -> float:
     """Mean efficiency_elec of the actor on VALIDATION_WINDS (offline simulator, numba actor)."""
-    policy = layers_policy(layers, cut_in_rad_s=cut_in_rad_s)
+    policy = layers_policy(layers, scale=scale, cut_in_rad_s=cut_in_rad_s)
     return float(np.mean([Scenario(w, VALIDATION_S, seed=VALIDATION_NOISE_SEED).run(policy)
                           .metrics["efficiency_elec"] for w in VALIDATION_WINDS]))
 
 
-def actor_document(layers, provenance: dict) -> dict:
+def actor_document(layers, provenance: dict, scale: np.ndarray = OBS_SCALE) -> dict:
     """An actor file's JSON document (controller/actor.py format) with its provenance."""
     return {"policy": ACTOR_POLICY, "version": 1,
             "obs_offset": [float(x) for x in OBS_OFFSET],
-            "obs_scale": [float(x) for x in OBS_SCALE],
+            "obs_scale": [float(x) for x in scale],
             "hidden_activation": "relu", "output_activation": "tanh",
             "action": "I_L_ref = (a + 1) / 2 * I_max, 0 below cut_in_rad_s (measured omega_r)",
             "layers": [{"weight": w.tolist(), "bias": b.tolist()} for w, b in layers],
@@ -216,7 +218,7 @@ def train_ddpg(cfg: DdpgConfig, out_dir: Path) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     env = gymnasium.make(ENV_ID, reward=cfg.reward, duration_s=cfg.episode_s,
                          count_ke=cfg.count_ke, omega0_range=cfg.omega0_range,
-                         cut_in_rad_s=cfg.cut_in_rad_s)
+                         cut_in_rad_s=cfg.cut_in_rad_s, inputs=cfg.inputs)
     env.reset(seed=cfg.seed)
     env.action_space.seed(cfg.seed)
     model, noise = make_model(cfg, env)
@@ -247,7 +249,8 @@ def train_ddpg(cfg: DdpgConfig, out_dir: Path) -> dict:
                      "python": platform.python_version()},
         **cfg.extra,
     }
-    doc = actor_document(layers, {"cut_in_rad_s": cfg.cut_in_rad_s, **provenance})
+    doc = actor_document(layers, {"cut_in_rad_s": cfg.cut_in_rad_s, "inputs": cfg.inputs,
+                                  **provenance}, env.unwrapped.scale)
     (out_dir / "ddpg_actor.json").write_text(json.dumps(doc) + "\n")
     (out_dir / "ddpg_training.json").write_text(json.dumps(
         {"history": budget.history, "validations": budget.validations, **provenance},

@@ -13,7 +13,8 @@ the bus's 1 mA as the controller does.
 
 - observation: the six estimator outputs the RBFNN reads (U_w, dU_w/dt, I_L, V_L, omega_r,
   d omega_r/dt), normalised as (est - OBS_OFFSET) * OBS_SCALE (controller/actor.py: each input's
-  range mapped to -1 .. 1), float32;
+  range mapped to -1 .. 1), float32; ``inputs="four"`` sets I_L and V_L to 0 (the echo of the
+  agent's own last command, which confounds the critic's action gradient: docs/ddpg.md);
 - action: a in [-1, 1], I_L_ref = (a + 1) / 2 * I_max [A];
 - reward ``"energy"``: E_elec of the period / (P_star(10 m/s) dt_ctrl), the per-unit mean
   electrical power (``count_ke``: plus the change of the rotor's kinetic energy, same units);
@@ -40,7 +41,7 @@ import numpy as np
 from gymnasium import spaces
 from numba import njit
 
-from controller.actor import OBS_OFFSET, OBS_SCALE
+from controller.actor import DROP_ECHO, OBS_OFFSET, OBS_SCALE
 from controller.estimator import estimator_step
 from dbc.errors import SpecError
 from learner.simulator import Scenario
@@ -131,6 +132,7 @@ class VAWTEnv(gym.Env):
         count_ke: energy reward: count the change of the rotor's kinetic energy too.
         omega0_range: (lo, hi) [rad/s] of the initial rotor speed drawn per reset, or None.
         cut_in_rad_s: the cut-in guard [rad/s] (0: none).
+        inputs: "six" (the RBFNN's inputs) or "four" (without I_L and V_L).
     """
 
     metadata = {"render_modes": []}
@@ -139,7 +141,7 @@ class VAWTEnv(gym.Env):
                  reward: str = "energy", duration_s: float = DEFAULT_EPISODE_S,
                  noise_seed: int | None = None, noise: bool = True, q: float = 1.0,
                  count_ke: bool = False, omega0_range: tuple[float, float] | None = None,
-                 cut_in_rad_s: float = 0.0):
+                 cut_in_rad_s: float = 0.0, inputs: str = "six"):
         if reward not in REWARD_CODES:
             raise SpecError(f"unknown reward {reward!r} ({', '.join(REWARD_CODES)})")
         self.plant = (PlantParams.from_knobs(plant, noise=noise) if isinstance(plant, str)
@@ -155,7 +157,11 @@ class VAWTEnv(gym.Env):
         self.p_norm = float(p_star_w(10.0, self.plant))
         self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (6,), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        if inputs not in ("six", "four"):
+            raise SpecError(f"unknown inputs {inputs!r} (six, four)")
         self.offset, self.scale = OBS_OFFSET.copy(), OBS_SCALE.copy()
+        if inputs == "four":
+            self.scale[list(DROP_ECHO)] = 0.0
         self.state, self.acc = np.zeros(S_SIZE), np.zeros(A_SIZE)
         self.ex, self.z, self.est = np.zeros((4, 3)), np.zeros(4), np.zeros(6)
         self.obs = np.zeros(6, dtype=np.float32)

@@ -56,6 +56,9 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--cut-in", type=float, default=None, metavar="W",
                    help="--algo ddpg: I_L_ref = 0 below this measured omega_r [rad/s], in "
                         "training and in the actor (default 5, mppt1's guard; 0: none)")
+    p.add_argument("--inputs", choices=["six", "four"], default=None,
+                   help="--algo ddpg: the actor's inputs, the RBFNN's six (default) or four "
+                        "(without I_L and V_L)")
     p.add_argument("--n-steps", type=positive_int, default=None,
                    help="--algo ddpg: n-step returns of the critic's target (default 1)")
     p.add_argument("--count-ke", action="store_true",
@@ -97,7 +100,7 @@ def run(args) -> int:
     if args.algo == "ddpg":
         return run_ddpg(args)
     for name in ("episodes", "episode_seconds", "count_ke", "noise_min", "tau", "n_steps",
-                 "cut_in"):
+                 "cut_in", "inputs"):
         if getattr(args, name) not in (None, False):
             raise SpecError(f"--{name.replace('_', '-')} is an option of --algo ddpg")
     if args.stage is None:
@@ -141,6 +144,7 @@ def run_ddpg(args) -> int:
             raise SpecError(f"--tau must be within 0 .. 1, got {args.tau:g}")
         cfg.tau = args.tau
     cfg.n_steps = args.n_steps or cfg.n_steps
+    cfg.inputs = args.inputs or cfg.inputs
     if args.cut_in is not None:
         if not 0.0 <= args.cut_in <= 30.0:
             raise SpecError(f"--cut-in must be within 0 .. 30 rad/s, got {args.cut_in:g}")
@@ -174,6 +178,8 @@ def _ddpg_argv(args) -> str:
         parts.append(f"--n-steps {args.n_steps}")
     if args.cut_in is not None:
         parts.append(f"--cut-in {args.cut_in:g}")
+    if args.inputs is not None:
+        parts.append(f"--inputs {args.inputs}")
     return " ".join(parts + ["--ship"] * args.ship)
 
 
