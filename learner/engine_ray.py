@@ -22,6 +22,9 @@ and the default local pool never load it). docs/fleet.md has the measured costs.
   as "Task _job failed ... will be retried" after a worker died) straight to stdout, past any
   logger, which would also spoil ``--json``; they go to the ``ray`` logger at WARNING instead
   (:func:`_to_logger`), hidden at the ERROR level set here.
+- Priority: Ray runs its workers at nice 15 by default, so on a shared machine the jobs got a
+  fraction of a core (a 150 s rollout took 60 ms in a worker against 20-25 ms in this process,
+  beside a nice-5 job); the embedded Ray runs them at nice WORKER_NICENESS, as the local pool's.
 - Failures: a job whose worker died (killed, out of memory) is retried by Ray (TASK_RETRIES);
   an exception raised by a job is raised again here as itself, not as Ray's wrapper.
 - Shared data goes once into the object store (``ray.put``); at most IN_FLIGHT_PER_SLOT jobs per
@@ -50,6 +53,7 @@ PROBE_S = 3.0            # wall seconds to reach a cluster's address before givi
 TASK_RETRIES = 3         # a job whose worker died is run again this many times
 IN_FLIGHT_PER_SLOT = 2   # jobs submitted ahead per slot
 LOOPBACK = "127.0.0.1"
+WORKER_NICENESS = 0      # Ray's default of 15 starves the jobs when anything else runs
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
@@ -120,7 +124,8 @@ class RayEngine:
             resolve = ray_services.resolve_ip_for_localhost
             ray_services.resolve_ip_for_localhost = lambda host: host   # keep 127.0.0.1
             try:
-                ray.init(num_cpus=self.num_cpus, _node_ip_address=LOOPBACK, **quiet)
+                ray.init(num_cpus=self.num_cpus, _node_ip_address=LOOPBACK,
+                         _system_config={"worker_niceness": WORKER_NICENESS}, **quiet)
             finally:
                 ray_services.resolve_ip_for_localhost = resolve
 
