@@ -58,3 +58,10 @@ def test_embedded_ray_listens_on_loopback_only(ray_engine):
     for line in ray_lines:
         local = line.split()[3]
         assert local.startswith(("127.0.0.1:", "[::ffff:127.0.0.1]:")), line
+
+
+def test_the_command_line_loads_no_ray():
+    code = ("import sys, bench.cli; bench.cli.build_parser(); "
+            "print('ray' in sys.modules, 'learner.engine_ray' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]
