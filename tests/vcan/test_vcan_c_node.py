@@ -1,17 +1,21 @@
-"""The C controller node (controller/c/, docs/c-controller.md) on real SocketCAN: `bench run
---controller c:kw2` with the plant emulator as its own process, in lockstep.
+"""The C controller node (controller/c/, docs/c-controller.md) under `bench run --controller
+c:kw2` on real SocketCAN: the process supervisor's path, the plant emulator as its own process.
 
-Two runs at once, one module fixture (under qemu TCG the plant process alone imports for a minute
-or more, the C node starts in milliseconds):
+Opt-in (marker ``c_node_bench_run``, not ``vcan``): the default guest suite checks the C node
+itself in tests/vcan/test_vcan_controller_node.py (lockstep energies of kw2 and rlmcmc bit for
+bit, faulty frames, pushes, stale measurements, SIGKILL), with the plant emulator as a thread of
+the test process; these runs add a plant process whose imports take minutes under qemu TCG
+(docs/c-controller.md). ``bench vcan test -- -m "vcan or c_node_bench_run" -k c_node`` runs them.
+
+Two runs at once, one module fixture (the C node starts in milliseconds):
 
 * on vcan0 a 200-tick run of the test_vcan_bench.py scenario (bench/vcan.py: VCAN_WIND,
   VCAN_NOISE_SEED, VCAN_DURATION_S), whose energies must be within 0.1 % of `bench simulate`
   with kw2: the reference `bench vcan test` computed on the host before the boot
   (bench.vcan.host_reference), or, run elsewhere, `bench simulate` run here;
-* on vcan1, opt-in (marker ``c_node_kill``, not ``vcan``: it does not fit the guest suite's time
-  budget, docs/c-controller.md), the same run whose C node process is killed with SIGKILL once
-  the plant reports KILL_TICK: the plant's safe law must take over after 10 silent periods, as
-  with the Python node. ``bench vcan test -- -m "vcan or c_node_kill" -k c_node`` runs both.
+* on vcan1 the same run whose C node process is killed with SIGKILL once the plant reports
+  KILL_TICK: the plant's safe law must take over after 10 silent periods, as with the Python
+  node.
 """
 
 from __future__ import annotations
@@ -146,7 +150,7 @@ def runs(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactor
             if os.environ.get(guest.GUEST_ENV) == "1":
                 pytest.fail(f"the bench vm guest must have {channel}, but: {problem}")
             pytest.skip(f"needs SocketCAN: {problem}; in the qemu guest: bench vcan test -- -m "
-                        "'vcan or c_node_kill' -k c_node")
+                        "'vcan or c_node_bench_run' -k c_node")
     guest_dir = tmp_path_factory.mktemp("cnode")
     t0 = time.monotonic()
     procs, killer = {}, None
@@ -178,7 +182,7 @@ def runs(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactor
     return dict(out, wall_s=wall)
 
 
-@pytest.mark.vcan
+@pytest.mark.c_node_bench_run
 def test_c_kw2_lockstep_energies_match_simulate(runs: dict, timing_note) -> None:
     main = runs["main"]
     reference = vcan.host_reference() or json.loads(subprocess.run(
@@ -202,7 +206,7 @@ def test_c_kw2_lockstep_energies_match_simulate(runs: dict, timing_note) -> None
                 + beside)
 
 
-@pytest.mark.c_node_kill
+@pytest.mark.c_node_bench_run
 def test_c_node_sigkill_plant_safe_law_takes_over(runs: dict, timing_note) -> None:
     kill = runs["kill"]
     assert runs["killed_at_tick"] is not None, "the C node was never killed"
