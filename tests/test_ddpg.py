@@ -90,6 +90,11 @@ def test_protection_trip_terminates_and_training_resets_are_seeded():
         if terminated:
             break
     assert terminated and not truncated and "overspeed" in info["metrics"]["faults"]
+    guarded = VAWTEnv(wind="step:8", duration_s=0.5, cut_in_rad_s=5.0, inputs="four")
+    obs, _ = guarded.reset(seed=1)
+    for _ in range(20):  # from 1 rad/s: full current asked, none drawn below the cut-in
+        obs, *_ = guarded.step(np.array([1.0]))
+    assert guarded.metrics()["energy_elec_J"] == 0.0 and obs[2] == obs[3] == 0.0
     train = VAWTEnv(duration_s=1.0)
     first = [train.reset(seed=7)] + [train.reset() for _ in range(2)]
     again = VAWTEnv(duration_s=1.0)
