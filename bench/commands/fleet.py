@@ -3,7 +3,7 @@
     bench fleet make --turbines N --out DIR [--seed S] [--minutes M] [engine options]
     bench fleet relearn DIR [DIR ...] --out OUT [--theta IN.json|rlmcmc] [--heldout-wind SPEC]
                         [--iterations N] [--chains K] [--seed N] [...] [engine options]
-    bench fleet perf --out DIR [--winds W] [--duration S] [--json]
+    bench fleet perf --out DIR [--winds W] [--duration S] [--repeats N] [--json]
 
 make: N simulated aged turbines, each a bus run with its MCAP log (bench/fleet_make.py).
 relearn: each turbine's twin identified and its theta relearned from its logs as `bench relearn`
@@ -64,6 +64,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                       help="Dryden winds; rollouts = 4 controllers x winds x 5 seeds (200)")
     perf.add_argument("--duration", type=positive_number("s"), default=150.0, metavar="S",
                       help="simulated seconds per rollout (150)")
+    perf.add_argument("--repeats", type=positive_int, default=3,
+                      help="sweeps per configuration; the fastest and the median count (3)")
     perf.add_argument("--json", action="store_true", help="perf.json's object on stdout")
     perf.set_defaults(func=run_perf)
 
@@ -185,7 +187,7 @@ def run_perf(args: argparse.Namespace) -> int:
             from dbc.errors import SpecError
 
             raise SpecError("bench fleet perf needs Ray: pip install -e '.[fleet]'") from None
-        r = measure(out, args.winds, args.duration)
+        r = measure(out, args.winds, args.duration, args.repeats)
     if args.json:
         sys.stdout.write(json.dumps(r) + "\n")
         return 0
@@ -194,10 +196,12 @@ def run_perf(args: argparse.Namespace) -> int:
             extra = (f" (start {e['start_s']:.1f} s, warm-up {e['warm_s']:.1f} s apart)"
                      if name == "ray" else "")
             print(f"fleet perf: {name} x {n}: {e['ran']} rollouts of {r['duration_s']:g} s in "
-                  f"{e['jobs']} jobs, wall {e['wall_s']:.2f} s, in the workers "
-                  f"{e['task_s']:.2f} s{extra}")
-    print(f"fleet perf: speed-up 2 vs 1 worker: ray {r['speedup_ray_2_vs_1']:.2f}x, local "
-          f"{r['speedup_local_2_vs_1']:.2f}x; one rollout {r['rollout_s'] * 1e3:.1f} ms")
+                  f"{e['jobs']} jobs, wall " + " / ".join(f"{w:.2f}" for w in e["walls_s"])
+                  + f" s, in the workers {e['task_s']:.2f} s (last run){extra}")
+    print(f"fleet perf: speed-up 2 vs 1 worker: ray {r['speedup_ray_2_vs_1']:.2f}x (fastest "
+          f"runs; medians {r['speedup_ray_2_vs_1_median']:.2f}x), local "
+          f"{r['speedup_local_2_vs_1']:.2f}x; one rollout {r['rollout_s'] * 1e3:.1f} ms "
+          "(local, 1 process)")
     e = r["ray"][2]
     print(f"fleet perf: ray per job: {e['noop_job_s'] * 1e3:.2f} ms (no-op jobs, 2 slots), "
           f"round trip {e['round_trip_s'] * 1e3:.2f} ms; in the 1-worker sweep "
