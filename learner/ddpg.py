@@ -16,7 +16,9 @@ The paper's hyper-parameters (MATLAB's rlDDPGAgent) and how each maps to SB3's D
 Not in the paper, so MATLAB's defaults where it has them: the target smoothing factor 1e-3
 (``tau``), one gradient step per env step (``train_freq=1``, ``gradient_steps=1``), learning
 from the first full mini-batch (``learning_starts=64``); OU mean attraction 0.15 over the 10 ms
-control period; actor and critic of 2 x 64 ReLU units (``net_arch``).
+control period; actor and critic of 2 x 64 ReLU units (``net_arch``). Beyond MATLAB: the
+cut-in guard of the paper's P&O (I_L_ref = 0 below ``cut_in_rad_s`` of measured omega_r, in the
+env and in the exported actor) and, as an option, the actor without I_L and V_L (``inputs``).
 
 Model selection, on training winds only: every ``eval_every`` episodes the actor is exported to
 plain arrays and scored by the offline simulator (the numba actor, controller/actor_kernel.py) on
