@@ -4,6 +4,7 @@ on-disk cache (docs/fleet.md)."""
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -65,3 +66,19 @@ def test_the_command_line_loads_no_ray():
             "print('ray' in sys.modules, 'learner.engine_ray' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
+
+
+def test_reproduce_gives_the_same_results_on_ray(tmp_path, ray_engine):
+    from learner.engine import using
+    from learner.report import reproduce
+
+    kw = dict(theta_dir=None, progress=False, oracle="none", duration_s=20.0, seeds=[1],
+              held=["dryden:seed=11"], onset_s=20.0)
+    with using(LocalPool(2)):
+        reproduce(tmp_path / "local", **kw)
+    with using(ray_engine):
+        reproduce(tmp_path / "ray", **kw)
+    a, b = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("local", "ray"))
+    a.pop("wall_s", None)
+    b.pop("wall_s", None)
+    assert a == b
