@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     inputs = [args.grid, *spec_files(*grid.controllers, *grid.winds)]
     with writing([Output("--out", out, "dir", writes=OUT_FILES)], inputs):
-        check_out(out, grid)
+        check_out(out, grid)  # before Ray starts (seconds), not only in sweep()
         with engine_from_args(args) as engine:
             bar = tqdm(total=len(grid.rows()), desc="sweep", unit="run", file=sys.stderr,
                        disable=args.no_progress, dynamic_ncols=True)
