@@ -11,7 +11,6 @@ genuine one, where a command the plant wrongly applied would change the tick's s
 from __future__ import annotations
 
 import can
-import pytest
 
 from bench.orchestration.nodes import make_plant_node
 from bench.orchestration.spec import BenchSpec

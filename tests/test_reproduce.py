@@ -12,9 +12,9 @@ from controller.actor import SHIPPED_ACTOR
 def test_reproduce_small_protocol_writes_report(tmp_path):
     from learner.report import reproduce
 
-    r = reproduce(tmp_path, theta_dir=None, processes=2, progress=False, oracle="none",
-                  duration_s=40.0, seeds=[1, 2], held=["dryden:seed=11", "kaimal:mean=8,ti=0.25,seed=1"],
-                  onset_s=30.0)
+    reproduce(tmp_path, theta_dir=None, processes=2, progress=False, oracle="none",
+              duration_s=40.0, seeds=[1, 2], held=["dryden:seed=11", "kaimal:mean=8,ti=0.25,seed=1"],
+              onset_s=30.0)
     text = (tmp_path / "report.md").read_text()
     for section in ("Step 10 m/s onset", "paper's Dryden", "energy_error_J", "stages side by side",
                     "Held-out", "paper's numbers beside ours"):

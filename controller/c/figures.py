@@ -15,7 +15,6 @@ import json
 import re
 import subprocess
 from functools import lru_cache
-from pathlib import Path
 
 from controller.c.build import Build, ensure_built
 from controller.thetas import load_theta, shipped_theta_path
