@@ -41,7 +41,7 @@ import foxglove
 from foxglove import Channel, Context, Schema
 
 from bench.live_address import url
-from dbc.bus import BusConfig, drain, grow_receive_buffer
+from dbc.bus import BusConfig, drain, grow_receive_buffer, received
 from dbc.database import database
 from dbc.errors import SpecError
 from dbc.mcap_format import DecodeFailure, FrameDecoder, message_schema, timestamp_ns, topic_for
@@ -148,8 +148,10 @@ class LiveNode(Node):
         self._id_a = database().get_message_by_name("PlantMeasA").frame_id
         self._id_b = database().get_message_by_name("PlantMeasB").frame_id
         self._id_status = database().get_message_by_name("PlantStatus").frame_id
-        self._latest: dict[tuple[int, bool], can.Message] = {}
-        self._pair: tuple[can.Message | None, can.Message] | None = None
+        # (receive timestamp [s], Message) as drain() gives them: the latest of each frame id,
+        # and the last PlantMeasA/B pair
+        self._latest: dict[tuple[int, bool], tuple[float, can.Message]] = {}
+        self._pair: tuple[tuple[float, can.Message] | None, tuple[float, can.Message]] | None = None
         plant = PlantParams()
         self.r_r_m, self.u_floor_m_s = plant.r_r_m, plant.u_floor_m_s
         self.dt_s = plant.dt_control_s
@@ -165,8 +167,9 @@ class LiveNode(Node):
         self.cpu_s = 0.0  # CPU time of this node's thread [s] (not the SDK's own threads)
 
     def start(self) -> None:
-        """Open the bus without a Notifier: main() drains it in rounds."""
-        self._bus = self.bus_config.open()
+        """Open the bus without a Notifier, as a tap (no copy of every frame on the virtual bus):
+        main() drains it in rounds."""
+        self._bus = self.bus_config.open(tap=True)
         self.receive_buffer_granted = grow_receive_buffer(self._bus, self.receive_buffer_bytes)
 
     def main(self) -> None:
@@ -192,11 +195,12 @@ class LiveNode(Node):
         sends A then B each tick)."""
         latest, id_a, id_b = self._latest, self._id_a, self._id_b
         frames = drain(self._bus)
-        for msg in frames:
+        for entry in frames:
+            msg = entry[1]
             key = (msg.arbitration_id, msg.is_extended_id)
             if key[0] == id_b and not key[1]:
-                self._pair = (latest.get((id_a, False)), msg)
-            latest[key] = msg
+                self._pair = (latest.get((id_a, False)), entry)
+            latest[key] = entry
         self.decoder.received += len(frames)
 
     def _decode(self, msg: can.Message,
@@ -216,7 +220,9 @@ class LiveNode(Node):
 
     def _publish(self) -> None:
         latest, self._latest = self._latest, {}
-        for msg in latest.values():
+        channel = self.bus_config.channel
+        for timestamp, sent in latest.values():
+            msg = received(timestamp, sent, channel)  # a copy of the few frames published
             # PlantStatus always: the derived samples need its tick
             decoded = self._decode(msg, only_if_watched=msg.arbitration_id != self._id_status)
             if decoded is None:
@@ -229,7 +235,7 @@ class LiveNode(Node):
             self.published += 1
         pair, self._pair = self._pair, None
         if pair is not None and pair[0] is not None:
-            self._publish_derived(*pair)
+            self._publish_derived(*(received(ts, m, channel) for ts, m in pair))
 
     def _publish_derived(self, msg_a: can.Message, msg_b: can.Message) -> None:
         a, b = self._decode(msg_a), self._decode(msg_b)

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import can
 import can.util
-from can.interfaces.virtual import VirtualBus
+from can.interfaces.virtual import VirtualBus, channels_lock
 
 from dbc.errors import SpecError
 
@@ -68,17 +68,26 @@ class BusConfig:
     def as_json(self) -> dict:
         return {"interface": self.interface, "channel": self.channel, "source": self.source}
 
-    def open(self, **kwargs) -> can.BusABC:
+    def open(self, tap: bool = False, **kwargs) -> can.BusABC:
         """A new python-can Bus on this configuration (one per node: one Notifier per Bus);
-        ``virtual`` opens :class:`LightCopyVirtualBus`."""
+        ``virtual`` opens :class:`LightCopyVirtualBus`. ``tap``: a listener that only reads, in
+        rounds, through :func:`drain` (on ``virtual`` a :class:`FrameTap`, no copy per frame;
+        elsewhere an ordinary Bus)."""
         options = dict(self.kwargs, **kwargs)
         try:
             if self.interface == "virtual":
-                return LightCopyVirtualBus(channel=self.channel, **options)
+                return LightCopyVirtualBus(channel=self.channel, tap=tap, **options)
             return can.Bus(interface=self.interface, channel=self.channel, **options)
         except (can.CanError, OSError, ImportError, ValueError) as exc:
             raise SpecError(f"cannot open CAN bus {self.describe()}: {exc} (for SocketCAN: "
                             "`bench vcan up`; or pass --interface virtual)") from None
+
+
+class FrameTap(queue.Queue):
+    """The receive queue of a :class:`LightCopyVirtualBus` opened with ``tap=True``: it holds
+    (receive timestamp [s], the sender's own Message) pairs, no copy. For a listener that only
+    reads and keeps a few frames (the live view: the latest of each message every 50 ms), which
+    copies just those (:func:`received`). The bench's senders never change a Message once sent."""
 
 
 class LightCopyVirtualBus(VirtualBus):
@@ -88,7 +97,16 @@ class LightCopyVirtualBus(VirtualBus):
     4.6), about 12 % of a lockstep tick at 15x real time for each listener (recorder, live
     view). This send builds each receiver's Message from the fields with its own copy of the
     data, unchecked (the sender's Message was checked when it was made): 2 us; the receivers
-    get the same fields as before (docs/performance.md)."""
+    get the same fields as before (docs/performance.md). A ``tap`` receiver (:class:`FrameTap`)
+    gets no copy at all."""
+
+    def __init__(self, channel: str, tap: bool = False, **kwargs):
+        super().__init__(channel=channel, **kwargs)
+        if tap:
+            with channels_lock:
+                tap_queue: FrameTap = FrameTap()
+                self.channel[self.channel.index(self.queue)] = tap_queue
+                self.queue = tap_queue
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
@@ -97,40 +115,56 @@ class LightCopyVirtualBus(VirtualBus):
         for bus_queue in self.channel:
             if bus_queue is self.queue and not self.receive_own_messages:
                 continue
-            copy = can.Message(
-                timestamp=timestamp, arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame, channel=self.channel_id, dlc=msg.dlc,
-                data=bytearray(msg.data), is_fd=msg.is_fd, is_rx=bus_queue is not self.queue,
-                bitrate_switch=msg.bitrate_switch,
-                error_state_indicator=msg.error_state_indicator, check=False)
+            item = ((timestamp, msg) if isinstance(bus_queue, FrameTap) else
+                    received(timestamp, msg, self.channel_id, bus_queue is not self.queue))
             try:
-                bus_queue.put(copy, block=True, timeout=timeout)
+                bus_queue.put(item, block=True, timeout=timeout)
             except queue.Full:
                 all_sent = False
         if not all_sent:
             raise can.CanOperationError("Could not send message to one or more recipients")
 
-    def drain(self) -> list[can.Message]:
-        """Every message queued for this Bus, oldest first, taken at once under the queue's lock
-        (a listener that reads in rounds: one lock instead of one ``recv`` per frame)."""
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg, filtered = super()._recv_internal(timeout)
+        if isinstance(msg, tuple):  # a tap read with recv(): its copy, as any receiver's
+            msg = received(*msg, self.channel_id)
+        return msg, filtered
+
+    def drain(self) -> list[tuple[float, can.Message]]:
+        """Every (receive timestamp [s], Message) queued for this Bus, oldest first, taken at once
+        under the queue's lock (a listener that reads in rounds: one lock instead of one ``recv``
+        per frame). On a tap the Messages are the senders' own."""
         self._check_if_open()
         q = self.queue
         with q.mutex:
             taken = list(q.queue)
             q.queue.clear()
             q.not_full.notify_all()
-        return taken
+        if isinstance(q, FrameTap):
+            return taken
+        return [(m.timestamp, m) for m in taken]
 
 
-def drain(bus: can.BusABC) -> list[can.Message]:
-    """Every message queued on ``bus`` now, without waiting: :meth:`LightCopyVirtualBus.drain`,
-    else ``recv(0)`` until it returns None (SocketCAN: the socket's kernel queue)."""
+def received(timestamp: float, msg: can.Message, channel, is_rx: bool = True) -> can.Message:
+    """A receiver's copy of ``msg`` (its own data), received at ``timestamp`` [s] on ``channel``."""
+    return can.Message(
+        timestamp=timestamp, arbitration_id=msg.arbitration_id,
+        is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+        is_error_frame=msg.is_error_frame, channel=channel, dlc=msg.dlc,
+        data=bytearray(msg.data), is_fd=msg.is_fd, is_rx=is_rx,
+        bitrate_switch=msg.bitrate_switch, error_state_indicator=msg.error_state_indicator,
+        check=False)
+
+
+def drain(bus: can.BusABC) -> list[tuple[float, can.Message]]:
+    """Every (receive timestamp [s], Message) queued on ``bus`` now, without waiting:
+    :meth:`LightCopyVirtualBus.drain`, else ``recv(0)`` until it returns None (SocketCAN: the
+    socket's kernel queue)."""
     if isinstance(bus, LightCopyVirtualBus):
         return bus.drain()
     taken = []
     while (msg := bus.recv(0.0)) is not None:
-        taken.append(msg)
+        taken.append((msg.timestamp, msg))
     return taken
 
 

@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dbc.auth import ParamKey
-from dbc.bus import LightCopyVirtualBus, drain
+from dbc.bus import BusConfig, LightCopyVirtualBus, drain, received
 from dbc.codec import MAX_LOST, REJECT_REASONS, Decoder, Encoder
 from dbc.database import DBC_PATH, PARAM_MESSAGES, cycle_time_s, database
 from dbc.paramblock import BLOCK_REJECT_REASONS, ParamAssembler, param_block_frames
@@ -241,17 +241,29 @@ def test_the_virtual_bus_copies_each_frame_per_receiver_and_drain_takes_them_in_
     channel = "test-drain"
     sender, light, plain = (LightCopyVirtualBus(channel=channel),
                             LightCopyVirtualBus(channel=channel), VirtualBus(channel=channel))
+    tap = BusConfig("virtual", channel, "arguments").open(tap=True)
+    recorder = LightCopyVirtualBus(channel=channel)  # an ordinary receiver beside the tap
     try:
         sent = [can.Message(arbitration_id=0x100 + k, data=bytes([k] * 8), is_extended_id=False)
                 for k in range(5)]
         for msg in sent:
             sender.send(msg)
-        for receiver in (light, plain):  # drain(): one lock on the bench's bus, recv(0) on others
+        # drain(): one lock on the bench's bus, recv(0) on others; (receive time, frame) pairs
+        for receiver in (light, plain):
             got = drain(receiver)
-            assert [m.arbitration_id for m in got] == [m.arbitration_id for m in sent]
-            assert all(g.data == s.data and g.data is not s.data and g.is_rx
-                       for g, s in zip(got, sent))
+            assert [m.arbitration_id for _, m in got] == [m.arbitration_id for m in sent]
+            assert all(g.data == s.data and g.data is not s.data and g.is_rx and t == g.timestamp
+                       for (t, g), s in zip(got, sent))
             assert drain(receiver) == []
+        # the tap: the senders' own frames, at the time every other receiver got them
+        taken = drain(tap)
+        assert [m for _, m in taken] == sent and all(a is b for (_, a), b in zip(taken, sent))
+        copies = [received(t, m, channel) for t, m in taken]
+        assert [(c.timestamp, c.arbitration_id, bytes(c.data)) for c in copies] == \
+            [(r.timestamp, r.arbitration_id, bytes(r.data)) for r in
+             (recorder.recv(0.0) for _ in sent)]
+        sender.send(sent[0])
+        assert tap.recv(1.0).data == sent[0].data  # recv() on a tap gives a copy, as elsewhere
     finally:
-        for bus in (sender, light, plain):
+        for bus in (sender, light, plain, tap, recorder):
             bus.shutdown()
