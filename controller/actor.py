@@ -122,7 +122,7 @@ def load_actor(path: str | Path) -> tuple[list[tuple[np.ndarray, np.ndarray]], d
         b = _matrix(fail, f"{where} bias", layer["bias"], w.shape[0], None)
         out.append((w, b))
         n_in = w.shape[0]
-    offset = _matrix(fail, "obs_offset", doc["obs_offset"], N_OBS, None)
+    _matrix(fail, "obs_offset", doc["obs_offset"], N_OBS, None)  # checked; used as stored
     scale = _matrix(fail, "obs_scale", doc["obs_scale"], N_OBS, None)
     if np.any(scale < 0.0):
         raise fail("obs_scale values must be >= 0 (0 drops that input)")

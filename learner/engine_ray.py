@@ -44,7 +44,7 @@ from typing import Any
 import ray
 import ray._private.services as ray_services
 import ray._private.worker as ray_worker
-from ray.exceptions import RayTaskError
+from ray.exceptions import RayError, RayTaskError
 
 from dbc.errors import SpecError
 from learner.engine import POLL_S
@@ -109,6 +109,8 @@ class RayEngine:
         sigterm = signal.getsignal(signal.SIGTERM) if main else None
         try:
             self._init()
+        except (RayError, ConnectionError, RuntimeError) as exc:
+            raise SpecError(f"Ray did not start: {_first_line(exc)}") from None
         finally:  # ray.init installs its own SIGTERM handlers (an exit, a stack dump): undone
             if sigterm is not None:
                 signal.signal(signal.SIGTERM, sigterm)
@@ -121,6 +123,9 @@ class RayEngine:
         if self.address:
             ray.init(address=self.address, **quiet)
         else:
+            if not hasattr(ray_services, "resolve_ip_for_localhost"):  # never listen beyond it
+                raise SpecError(f"Ray {ray.__version__}: cannot keep the embedded Ray on "
+                                "loopback (the fleet extra is tested with Ray 2.61)")
             resolve = ray_services.resolve_ip_for_localhost
             ray_services.resolve_ip_for_localhost = lambda host: host   # keep 127.0.0.1
             try:
@@ -168,7 +173,14 @@ class RayEngine:
                     pair = ray.get(done[0])
                 except RayTaskError as exc:
                     raise exc.cause from None
+                except RayError as exc:  # a worker lost past its retries, a job Ray cannot run
+                    raise SpecError(f"Ray job failed: {_first_line(exc)}") from None
                 yield pair
         finally:
             for ref in pending:
                 ray.cancel(ref, force=True)
+
+
+def _first_line(exc: BaseException) -> str:
+    """The first non-empty line of an exception's message (Ray's run to many lines)."""
+    return next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), type(exc).__name__)

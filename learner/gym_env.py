@@ -202,6 +202,8 @@ class VAWTEnv(gym.Env):
     def step(self, action):
         """Hold I_L_ref = (a + 1) / 2 * I_max (a clipped to -1 .. 1, rounded to 1 mA) for one
         control period. info at the episode's end: the run's metrics (simulate's keys)."""
+        if self.tick >= self.scenario.n_ticks:  # the kernel would read past the wind's end
+            raise RuntimeError("VAWT-v0: step() after the episode was truncated; call reset()")
         a = min(max(float(action[0]), -1.0), 1.0)
         i_ref = (0.0 if self.z[1] < self.cut_in else
                  round(0.5 * (a + 1.0) * self.i_max / self.i_quant) * self.i_quant)

@@ -198,7 +198,14 @@ def row_key(row: dict) -> tuple[str, str, str, str]:
 def check_out(out: Path, grid: Grid) -> None:
     """SpecError if ``out`` holds a sweep of another grid."""
     saved = out / GRID_FILE
-    if saved.exists() and json.loads(saved.read_text()) != asdict(grid):
+    if not saved.exists():
+        return
+    try:
+        held = json.loads(saved.read_text())
+    except (OSError, ValueError) as exc:
+        raise SpecError(f"--out {out}: {saved} is not readable as a grid ({exc}); give another "
+                        "--out") from None
+    if held != asdict(grid):
         raise SpecError(f"--out {out}: holds a sweep of another grid ({saved}); give another "
                         "--out or the same grid")
 
@@ -210,7 +217,9 @@ def sweep(grid: Grid, out: Path, engine: Engine,
     ``on_progress(rows_done_now, rows_to_run)`` after each job."""
     check_out(out, grid)
     out.mkdir(parents=True, exist_ok=True)
-    (out / GRID_FILE).write_text(json.dumps(asdict(grid), indent=1) + "\n")
+    tmp = out / f".{GRID_FILE}.tmp"  # then renamed: never half-written
+    tmp.write_text(json.dumps(asdict(grid), indent=1) + "\n")
+    os.replace(tmp, out / GRID_FILE)
     table = out / TABLE
     done = {row_key(r) for r in read_table(table)}
     todo = [r for r in grid.rows() if row_key({k: str(v) for k, v in r.items()}) not in done]

@@ -69,7 +69,7 @@ def test_kw2_through_the_env_gives_bench_simulates_energies(cli):
 
 
 def test_env_steps_at_least_20000_per_second():
-    env = gymnasium.make(ENV_ID, duration_s=600.0)
+    env = gymnasium.make(ENV_ID, duration_s=700.0)  # 70 000 ticks: room for the 60 001 steps
     env.reset(seed=1)
     action = np.array([0.1], dtype=np.float32)
     env.step(action)

@@ -40,17 +40,25 @@ def _misses(_shared: None, wind: str) -> int:
     return sum(rollout_kernel.stats.cache_misses.values())
 
 
-def test_ray_workers_load_the_kernels_from_the_disk_cache(ray_engine):
-    from ray import cloudpickle  # this test module is not importable in Ray's workers
+@pytest.fixture
+def picklable_here(ray_engine):
+    """Ray's workers cannot import this test module: its functions go to them by value."""
+    from ray import cloudpickle
 
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    return ray_engine
+
+
+def test_ray_workers_load_the_kernels_from_the_disk_cache(picklable_here):
+    ray_engine = picklable_here
     _misses(None, "step:8")  # the cache on disk holds the kernel (loaded or compiled here)
     misses = [m for _, m in ray_engine.run(_misses, [f"step:{u}" for u in range(6, 12)])]
     assert misses == [0] * 6
 
 
 @pytest.mark.skipif(shutil.which("ss") is None, reason="needs ss (iproute2)")
-def test_embedded_ray_listens_on_loopback_only(ray_engine):
+def test_embedded_ray_listens_on_loopback_only(picklable_here):
+    ray_engine = picklable_here
     list(ray_engine.run(_misses, ["step:8"]))
     lines = subprocess.run(["ss", "-Htlnp"], capture_output=True, text=True).stdout.splitlines()
     ray_lines = [ln for ln in lines if any(n in ln for n in ('"raylet"', '"gcs_server"',
