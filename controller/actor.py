@@ -22,7 +22,7 @@ import numpy as np
 
 from controller.kernels import KIND_ACTOR
 from controller.policies import RBF_RANGES, Policy
-from controller.thetas import DATA_DIR, THETA_VERSION_MAX, _kind, _no_duplicate_keys
+from controller.thetas import DATA_DIR, THETA_VERSION_MAX, _kind, read_json_document
 from dbc.errors import SpecError
 from plant_emulator.params import PlantParams
 
@@ -79,21 +79,7 @@ def load_actor(path: str | Path) -> tuple[list[tuple[np.ndarray, np.ndarray]], d
     def fail(problem: str) -> SpecError:
         return SpecError(f"actor file {path}: {problem}")
 
-    try:
-        with path.open("rb") as f:
-            data = f.read(ACTOR_FILE_MAX_BYTES + 1)
-    except OSError as exc:
-        raise fail(exc.strerror or str(exc)) from None
-    if len(data) > ACTOR_FILE_MAX_BYTES:
-        raise fail(f"larger than {ACTOR_FILE_MAX_BYTES >> 20} MiB, not an actor file")
-    try:
-        doc = json.loads(data.decode("utf-8"), object_pairs_hook=_no_duplicate_keys)
-    except UnicodeDecodeError as exc:
-        raise fail(f"not UTF-8 text (offset {exc.start})") from None
-    except json.JSONDecodeError as exc:
-        raise fail(f"not JSON ({exc.msg} at line {exc.lineno})") from None
-    except (ValueError, RecursionError) as exc:
-        raise fail(f"not an actor file ({exc})") from None
+    doc = read_json_document(path, fail, "an actor file", ACTOR_FILE_MAX_BYTES)
     if not isinstance(doc, dict):
         raise fail(f"needs a JSON object with 'policy', 'layers', 'obs_offset', 'obs_scale', "
                    f"got {_kind(doc)}")

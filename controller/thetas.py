@@ -4,6 +4,7 @@ which trained theta the project ships (controller/data/)."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,32 @@ def _no_duplicate_keys(pairs: list) -> dict:
     return dict(pairs)
 
 
+def read_json_document(path: Path, fail: Callable[[str], SpecError], kind: str,
+                       max_bytes: int) -> object:
+    """The JSON value of a small UTF-8 file without repeated keys (a theta or an actor file), or
+    ``fail(problem)`` (the caller's one-line SpecError naming the file) when it is unreadable,
+    larger than ``max_bytes``, not UTF-8 or not such JSON; ``kind``: "a theta file", ..."""
+    try:
+        with path.open("rb") as f:
+            data = f.read(max_bytes + 1)
+    except OSError as exc:
+        raise fail(exc.strerror or str(exc)) from None
+    if len(data) > max_bytes:
+        raise fail(f"larger than {max_bytes >> 20} MiB, not {kind}")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise fail(f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})") from None
+    try:
+        return json.loads(text, object_pairs_hook=_no_duplicate_keys)
+    except json.JSONDecodeError as exc:
+        raise fail(f"not JSON ({exc.msg} at line {exc.lineno})") from None
+    except ValueError as exc:  # a repeated key
+        raise fail(f"not {kind} ({exc})") from None
+    except RecursionError:
+        raise fail(f"not {kind} (JSON nested too deeply)") from None
+
+
 def _kind(value: object) -> str:
     """A JSON value's kind, for messages: list, object, string, true/false, null, number."""
     return {list: "a list", dict: "an object", str: "a string", bool: "true/false",
@@ -49,25 +76,7 @@ def load_theta(path: str | Path) -> tuple[np.ndarray, dict]:
     def fail(problem: str) -> SpecError:
         return SpecError(f"theta file {path}: {problem}")
 
-    try:
-        with path.open("rb") as f:
-            data = f.read(THETA_FILE_MAX_BYTES + 1)
-    except OSError as exc:
-        raise fail(exc.strerror or str(exc)) from None
-    if len(data) > THETA_FILE_MAX_BYTES:
-        raise fail(f"larger than {THETA_FILE_MAX_BYTES >> 20} MiB, not a theta file")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise fail(f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})") from None
-    try:
-        doc = json.loads(text, object_pairs_hook=_no_duplicate_keys)
-    except json.JSONDecodeError as exc:
-        raise fail(f"not JSON ({exc.msg} at line {exc.lineno})") from None
-    except ValueError as exc:  # a repeated key
-        raise fail(f"not a theta file ({exc})") from None
-    except RecursionError:
-        raise fail("not a theta file (JSON nested too deeply)") from None
+    doc = read_json_document(path, fail, "a theta file", THETA_FILE_MAX_BYTES)
     if not isinstance(doc, dict):
         raise fail(f"needs a JSON object with 'policy', 'theta' and 'version', got {_kind(doc)}")
     missing = [key for key in ("policy", "theta", "version") if key not in doc]
