@@ -78,6 +78,19 @@ REASON = {"bad_crc": "bad_crc", "replay": "bad_counter", "status_replay": "bad_c
           "out_of_range": "out_of_range", "bad_dlc": "bad_dlc", "unknown_id": "unknown_id"}
 
 
+def expected_rejects(plan: dict[int, tuple[str, ...]], reason: dict[str, str],
+                     hears_unknown_ids: bool) -> dict[str, int]:
+    """The reject counts by reason that the faults of ``plan`` must leave (``reason``: fault ->
+    reject reason); unknown ids 0 for a node behind kernel filters. Both node suites use it."""
+    expected = {r: 0 for r in reason.values()}
+    for faults in plan.values():
+        for fault in faults:
+            expected[reason[fault]] += 1
+    if not hears_unknown_ids:
+        expected["unknown_id"] = 0
+    return expected
+
+
 def measurements(tick: int) -> tuple[dict, dict]:
     """PlantMeasA and PlantMeasB signals of ``tick``: a turbine speeding up in a wavy wind
     (U_w [m/s], Omega_r [rad/s], I_L [A], V_L [V])."""
@@ -263,12 +276,7 @@ class ScriptedPlantSuite:
         # one command per tick, in order, equal to the clean run's to the last bit
         assert [t for t, _ in commands] == list(range(TICKS))
         assert commands == clean_commands
-        expected = {reason: 0 for reason in REASON.values()}
-        for faults in FAULT_PLAN.values():
-            for fault in faults:
-                expected[REASON[fault]] += 1
-        if not node.hears_unknown_ids:
-            expected["unknown_id"] = 0
+        expected = expected_rejects(FAULT_PLAN, REASON, node.hears_unknown_ids)
         assert report["frames_rejected_by_reason"] == expected
         assert report["frames_rejected"] == sum(expected.values())
         assert report["steps"] == TICKS and report["incomplete_ticks"] == 0

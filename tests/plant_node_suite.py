@@ -17,6 +17,7 @@ from bench.orchestration.spec import BenchSpec
 from dbc.bus import BusConfig
 from dbc.codec import Decoder, Encoder
 from dbc.database import MODE_DONE, signal_range
+from tests.controller_node_suite import expected_rejects
 
 RUN_S = 0.6                 # 60 lockstep ticks of step:10
 TIMEOUT_S = 10.0            # the plant waits this long for a command: no tick may time out
@@ -104,12 +105,7 @@ class PlantNodeSuite:
         clean, faulted = self.run(bus, {}), self.run(bus, FAULT_PLAN)
         ticks = clean["ticks"]
         assert clean["frames_rejected"] == 0 and ticks == round(RUN_S / 0.01)
-        expected = {reason: 0 for reason in REASON.values()}
-        for faults in FAULT_PLAN.values():
-            for fault in faults:
-                expected[REASON[fault]] += 1
-        if not self.hears_unknown_ids:
-            expected["unknown_id"] = 0
+        expected = expected_rejects(FAULT_PLAN, REASON, self.hears_unknown_ids)
         assert faulted["frames_rejected_by_reason"] == expected
         assert faulted["frames_rejected"] == sum(expected.values())
         # every tick stepped with its own genuine command: the same run to the last bit
