@@ -9,8 +9,11 @@ stable-baselines3 actor as plain arrays, so the controller evaluates it with num
 
 The first layer takes the 6 normalised estimator outputs, the last gives 1 value (tanh, the
 normalised action); hidden layers use ReLU. ``cut_in_rad_s`` (optional, default 0: none) is the
-cut-in guard of the paper's P&O: I_L_ref = 0 while the measured omega_r is below it. The observation's normalisation is the env's
-(OBS_OFFSET, OBS_SCALE below: the centre and half-width of the paper's RBFNN input ranges).
+cut-in guard of the paper's P&O: I_L_ref = 0 while the measured omega_r is below it;
+``cut_full_rad_s`` (optional, default ``cut_in_rad_s``: the plain step) ends a soft start above
+it: from cut_in to cut_full the actor's current is scaled by (omega_r - cut_in) / (cut_full -
+cut_in) (controller/actor_kernel.py). The observation's normalisation is the env's (OBS_OFFSET,
+OBS_SCALE below: the centre and half-width of the paper's RBFNN input ranges).
 """
 
 from __future__ import annotations
@@ -115,14 +118,28 @@ def load_actor(path: str | Path) -> tuple[list[tuple[np.ndarray, np.ndarray]], d
     cut_in = doc.get("cut_in_rad_s", 0.0)
     if _kind(cut_in) != "a number" or not 0.0 <= cut_in <= CUT_IN_MAX:
         raise fail(f"'cut_in_rad_s' must be a number 0 .. {CUT_IN_MAX:g} rad/s")
+    cut_full = doc.get("cut_full_rad_s", cut_in)
+    if _kind(cut_full) != "a number" or not cut_in <= cut_full <= CUT_IN_MAX:
+        raise fail(f"'cut_full_rad_s' must be a number from cut_in_rad_s ({cut_in:g}) to "
+                   f"{CUT_IN_MAX:g} rad/s")
     return out, doc
 
 
+def actor_guard(doc: dict) -> tuple[float, float]:
+    """(cut_in_rad_s, cut_full_rad_s) of a checked actor document (:func:`load_actor`)."""
+    cut_in = float(doc.get("cut_in_rad_s", 0.0))
+    return cut_in, float(doc.get("cut_full_rad_s", cut_in))
+
+
 def actor_prm(layers: list[tuple[np.ndarray, np.ndarray]], offset: np.ndarray,
-              scale: np.ndarray, i_max_a: float, cut_in_rad_s: float = 0.0) -> np.ndarray:
-    """The kernel's parameter array (controller/actor_kernel.py layout)."""
+              scale: np.ndarray, i_max_a: float, cut_in_rad_s: float = 0.0,
+              cut_full_rad_s: float | None = None) -> np.ndarray:
+    """The kernel's parameter array (controller/actor_kernel.py layout); ``cut_full_rad_s``
+    None: ``cut_in_rad_s`` (the plain step)."""
     sizes = [N_OBS] + [w.shape[0] for w, _ in layers]
-    parts = [np.array([i_max_a, cut_in_rad_s, len(layers), *sizes], dtype=float), offset, scale]
+    cut_full = cut_in_rad_s if cut_full_rad_s is None else cut_full_rad_s
+    parts = [np.array([i_max_a, cut_in_rad_s, cut_full, len(layers), *sizes], dtype=float),
+             offset, scale]
     for w, b in layers:
         parts += [np.ascontiguousarray(w, dtype=float).ravel(), np.asarray(b, dtype=float)]
     return np.concatenate(parts)
@@ -130,10 +147,12 @@ def actor_prm(layers: list[tuple[np.ndarray, np.ndarray]], offset: np.ndarray,
 
 def layers_policy(layers: list[tuple[np.ndarray, np.ndarray]], plant: PlantParams | None = None,
                   offset: np.ndarray = OBS_OFFSET, scale: np.ndarray = OBS_SCALE,
-                  name: str = "ddpg", version: int = 0, cut_in_rad_s: float = 0.0) -> Policy:
+                  name: str = "ddpg", version: int = 0, cut_in_rad_s: float = 0.0,
+                  cut_full_rad_s: float | None = None) -> Policy:
     """An actor's layers [(W_l, b_l), ...] as a policy (KIND_ACTOR): I_L_ref = (a + 1) / 2 *
-    I_max [A], I_max of ``plant``, 0 below ``cut_in_rad_s``."""
-    prm = actor_prm(layers, offset, scale, (plant or PlantParams()).i_max_a, cut_in_rad_s)
+    I_max [A], I_max of ``plant``, 0 below ``cut_in_rad_s``, ramped up to ``cut_full_rad_s``."""
+    prm = actor_prm(layers, offset, scale, (plant or PlantParams()).i_max_a, cut_in_rad_s,
+                    cut_full_rad_s)
     return Policy(name, KIND_ACTOR, prm, uses_estimator=True, version=version)
 
 
@@ -143,7 +162,7 @@ def actor_policy(path: str | Path, plant: PlantParams | None = None,
     layers, doc = load_actor(path)
     return layers_policy(layers, plant, np.asarray(doc["obs_offset"], dtype=float),
                          np.asarray(doc["obs_scale"], dtype=float), name, int(doc["version"]),
-                         float(doc.get("cut_in_rad_s", 0.0)))
+                         *actor_guard(doc))
 
 
 def shipped_actor_path() -> Path:

@@ -7,13 +7,18 @@ I_L_ref [A]:
     x = (est - offset) * scale                       (the Gymnasium env's observation)
     h_0 = x,  h_l = relu(W_l h_(l-1) + b_l)           (hidden layers)
     a = tanh(W_L h_(L-1) + b_L)  in [-1, 1]          (the normalised action)
-    I_L_ref = (a + 1) / 2 * I_max, and 0 while the measured omega_r < cut_in [rad/s]
+    I_L_ref = g(omega_r) (a + 1) / 2 * I_max,  omega_r the measured rotor speed [rad/s]
+    g = 0 below cut_in, (omega_r - cut_in) / (cut_full - cut_in) from cut_in to cut_full, 1 above
 
-(the cut-in guard of the paper's P&O, controller/kernels.py ``_mppt``; 0 disables it). Layout of ``prm`` (built by controller/actor.py from an actor file):
+the cut-in guard: below cut_in it is the paper's P&O's (controller/kernels.py ``_mppt``; 0
+disables it), and from cut_in to cut_full a soft start that lets the rotor carry its way out of
+a lull (docs/ddpg.md; cut_full <= cut_in: the plain step of the P&O). It has no state, so the
+env (learner/gym_env.py) applies the same function. Layout of ``prm`` (built by
+controller/actor.py from an actor file):
 
-    [i_max [A], cut_in [rad/s], n_lin (linear layers, hidden + output), sizes s_0 .. s_n_lin (s_0 = 6 inputs,
-     s_n_lin = 1 output), offset (s_0), scale (s_0), then per layer W_l (s_l x s_(l-1),
-     row-major: one row per output) and b_l (s_l)]
+    [i_max [A], cut_in [rad/s], cut_full [rad/s], n_lin (linear layers, hidden + output),
+     sizes s_0 .. s_n_lin (s_0 = 6 inputs, s_n_lin = 1 output), offset (s_0), scale (s_0),
+     then per layer W_l (s_l x s_(l-1), row-major: one row per output) and b_l (s_l)]
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import math
 import numpy as np
 from numba import njit
 
-ACT_IMAX, ACT_CUTIN, ACT_NLIN, ACT_SIZE0 = range(4)
+ACT_IMAX, ACT_CUTIN, ACT_CUTFULL, ACT_NLIN, ACT_SIZE0 = range(5)
 
 
 @njit(cache=True)
@@ -57,9 +62,20 @@ def actor_output(prm: np.ndarray, est: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def actor_step(prm: np.ndarray, z: np.ndarray, est: np.ndarray) -> float:
-    """I_L_ref [A] = (a + 1) / 2 * I_max, 0 below the cut-in speed (z[1], the measured
-    omega_r); policy_step clips it to [0, I_max]."""
-    if z[1] < prm[ACT_CUTIN]:
+def guard_gain(omega: float, cut_in: float, cut_full: float) -> float:
+    """The cut-in guard g(omega) of the module docstring: 0, a ramp, 1."""
+    if omega < cut_in:
         return 0.0
-    return 0.5 * (actor_output(prm, est) + 1.0) * prm[ACT_IMAX]
+    if omega < cut_full:
+        return (omega - cut_in) / (cut_full - cut_in)
+    return 1.0
+
+
+@njit(cache=True)
+def actor_step(prm: np.ndarray, z: np.ndarray, est: np.ndarray) -> float:
+    """I_L_ref [A] = g(omega_r) (a + 1) / 2 * I_max (z[1], the measured omega_r; the guard
+    of the module docstring); policy_step clips it to [0, I_max]."""
+    g = guard_gain(z[1], prm[ACT_CUTIN], prm[ACT_CUTFULL])
+    if g == 0.0:
+        return 0.0
+    return g * 0.5 * (actor_output(prm, est) + 1.0) * prm[ACT_IMAX]

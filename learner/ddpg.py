@@ -50,10 +50,15 @@ from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise  # noqa: E402
 from stable_baselines3.common.utils import update_learning_rate  # noqa: E402
 
-VALIDATION_WINDS = ("dryden:seed=1500", "kaimal:mean=7,ti=0.25,seed=1501",
-                    "kaimal:mean=8,ti=0.35,seed=1502")
-VALIDATION_S = 60.0
+# validation (model selection): training-seed winds (>= 1000) of the evaluation's kind, long
+# enough that a start-up from 1 rad/s which stalls at the cut-in shows (docs/ddpg.md)
+VALIDATION_WINDS = tuple(f"dryden:seed={s}" for s in range(1500, 1508)) + (
+    "kaimal:mean=7,ti=0.25,seed=1508", "kaimal:mean=8,ti=0.35,seed=1509",
+    "kaimal:mean=6.5,ti=0.3,seed=1510")
+VALIDATION_S = 300.0
 VALIDATION_NOISE_SEED = 101
+VALIDATION_REFERENCE = "mppt1"
+_REFERENCE: dict = {}
 
 
 @dataclass
@@ -79,9 +84,12 @@ class DdpgConfig:
     learning_starts: int = 64
     n_steps: int = 1
     cut_in_rad_s: float = 5.0
+    cut_full_rad_s: float | None = None
     inputs: str = "six"
     net_arch: tuple[int, ...] = (64, 64)
     eval_every: int = 10
+    validation_winds: tuple[str, ...] = VALIDATION_WINDS
+    validation_s: float = VALIDATION_S
     progress: bool = True
     command: str = ""
     extra: dict = field(default_factory=dict)
@@ -154,10 +162,13 @@ class EpisodeBudget(BaseCallback):
 
     def validate(self) -> None:
         layers = actor_layers(self.model)
-        score = validation_score(layers, self.cfg.cut_in_rad_s,
-                                 self.training_env.envs[0].unwrapped.scale)
+        score, effs = validation_score(layers, self.cfg.cut_in_rad_s,
+                                       self.training_env.envs[0].unwrapped.scale,
+                                       self.cfg.validation_winds, self.cfg.validation_s,
+                                       self.cfg.cut_full_rad_s)
         self.validations.append({"episode": self.episodes, "steps": self.num_timesteps,
-                                 "score": score})
+                                 "score": score, "efficiency_elec": effs,
+                                 "layers": [[w.tolist(), b.tolist()] for w, b in layers]})
         if self.best is None or score > self.best[0]:
             self.best = (score, layers, self.episodes, self.num_timesteps)
 
@@ -178,11 +189,23 @@ def actor_layers(model: DDPG) -> list[tuple[np.ndarray, np.ndarray]]:
             for m in mu if isinstance(m, torch.nn.Linear)]
 
 
-def validation_score(layers, cut_in_rad_s: float = 0.0, scale: np.ndarray = OBS_SCALE) -> float:
-    """Mean efficiency_elec of the actor on VALIDATION_WINDS (offline simulator, numba actor)."""
-    policy = layers_policy(layers, scale=scale, cut_in_rad_s=cut_in_rad_s)
-    return float(np.mean([Scenario(w, VALIDATION_S, seed=VALIDATION_NOISE_SEED).run(policy)
-                          .metrics["efficiency_elec"] for w in VALIDATION_WINDS]))
+def _efficiencies(policy, winds, seconds: float) -> list[float]:
+    return [Scenario(w, seconds, seed=VALIDATION_NOISE_SEED).run(policy).metrics[
+        "efficiency_elec"] for w in winds]
+
+
+def validation_score(layers, cut_in_rad_s: float = 0.0, scale: np.ndarray = OBS_SCALE,
+                     winds=VALIDATION_WINDS, seconds: float = VALIDATION_S,
+                     cut_full_rad_s: float | None = None) -> tuple[float, list[float]]:
+    """(score, efficiency_elec per wind) of the actor on the validation winds (offline
+    simulator, numba actor, from 1 rad/s): the score is the worst margin over mppt1,
+    min_w (efficiency_elec - mppt1's), since the actor has to beat mppt1 on every wind."""
+    key = (tuple(winds), seconds)
+    if key not in _REFERENCE:
+        _REFERENCE[key] = _efficiencies(VALIDATION_REFERENCE, winds, seconds)
+    effs = _efficiencies(layers_policy(layers, scale=scale, cut_in_rad_s=cut_in_rad_s,
+                                       cut_full_rad_s=cut_full_rad_s), winds, seconds)
+    return float(min(np.subtract(effs, _REFERENCE[key]))), effs
 
 
 def actor_document(layers, provenance: dict, scale: np.ndarray = OBS_SCALE) -> dict:
@@ -191,7 +214,8 @@ def actor_document(layers, provenance: dict, scale: np.ndarray = OBS_SCALE) -> d
             "obs_offset": [float(x) for x in OBS_OFFSET],
             "obs_scale": [float(x) for x in scale],
             "hidden_activation": "relu", "output_activation": "tanh",
-            "action": "I_L_ref = (a + 1) / 2 * I_max, 0 below cut_in_rad_s (measured omega_r)",
+            "action": "I_L_ref = g (a + 1) / 2 * I_max, g = 0 below cut_in_rad_s (measured "
+                      "omega_r), ramped to 1 at cut_full_rad_s",
             "layers": [{"weight": w.tolist(), "bias": b.tolist()} for w, b in layers],
             **provenance}
 
@@ -220,7 +244,8 @@ def train_ddpg(cfg: DdpgConfig, out_dir: Path) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     env = gymnasium.make(ENV_ID, reward=cfg.reward, duration_s=cfg.episode_s,
                          count_ke=cfg.count_ke, omega0_range=cfg.omega0_range,
-                         cut_in_rad_s=cfg.cut_in_rad_s, inputs=cfg.inputs)
+                         cut_in_rad_s=cfg.cut_in_rad_s, inputs=cfg.inputs,
+                         cut_full_rad_s=cfg.cut_full_rad_s)
     env.reset(seed=cfg.seed)
     env.action_space.seed(cfg.seed)
     model, noise = make_model(cfg, env)
@@ -238,21 +263,26 @@ def train_ddpg(cfg: DdpgConfig, out_dir: Path) -> dict:
         "env_steps_per_s": model.num_timesteps / wall,
         "selected_episode": episode, "selected_env_steps": steps,
         "validation_score": score,
-        "validation": {"winds": list(VALIDATION_WINDS), "duration_s": VALIDATION_S,
-                       "noise_seed": VALIDATION_NOISE_SEED, "metric": "mean efficiency_elec"},
+        "validation": {"winds": list(cfg.validation_winds), "duration_s": cfg.validation_s,
+                       "noise_seed": VALIDATION_NOISE_SEED,
+                       "metric": f"min over the winds of efficiency_elec - "
+                                 f"{VALIDATION_REFERENCE}'s"},
         "training_winds": "a new wind per episode: dryden:seed=S or kaimal:mean=6..9,"
                           "ti=0.15..0.35,seed=S, S >= 1000 (learner/gym_env.py training_wind)",
         "omega0_range": cfg.omega0_range,
         "reward": cfg.reward, "count_ke": cfg.count_ke,
         "hyperparameters": {k: v for k, v in asdict(cfg).items()
-                            if k not in ("progress", "command", "extra")},
+                            if k not in ("progress", "command", "extra", "validation_winds")},
         "versions": {"stable_baselines3": _version("stable_baselines3"),
                      "torch": torch.__version__, "gymnasium": gymnasium.__version__,
                      "python": platform.python_version()},
         **cfg.extra,
     }
-    doc = actor_document(layers, {"cut_in_rad_s": cfg.cut_in_rad_s, "inputs": cfg.inputs,
-                                  **provenance}, env.unwrapped.scale)
+    guard = {"cut_in_rad_s": cfg.cut_in_rad_s}
+    if cfg.cut_full_rad_s is not None:
+        guard["cut_full_rad_s"] = cfg.cut_full_rad_s
+    doc = actor_document(layers, {**guard, "inputs": cfg.inputs, **provenance},
+                         env.unwrapped.scale)
     (out_dir / "ddpg_actor.json").write_text(json.dumps(doc) + "\n")
     (out_dir / "ddpg_training.json").write_text(json.dumps(
         {"history": budget.history, "validations": budget.validations, **provenance},

@@ -22,6 +22,8 @@ the bus's 1 mA as the controller does.
   (learner/reward.py's normalisation); times ``q`` (default 1);
 - ``cut_in_rad_s``: the command is 0 while the measured omega_r is below it (the cut-in guard
   of the paper's P&O, which the exported actor keeps: controller/actor_kernel.py);
+  ``cut_full_rad_s`` (default: cut_in, the plain step): from cut_in to it the command is scaled
+  by (omega_r - cut_in) / (cut_full - cut_in), a soft start (the same ``guard_gain``);
 - terminated on a protection trip (overspeed protection active, or a fault bit: over-voltage),
   truncated at the wind's end;
 - ``omega0_range=(lo, hi)``: every reset draws the rotor's initial speed uniformly from it
@@ -42,6 +44,7 @@ from gymnasium import spaces
 from numba import njit
 
 from controller.actor import DROP_ECHO, OBS_OFFSET, OBS_SCALE
+from controller.actor_kernel import guard_gain
 from controller.estimator import estimator_step
 from dbc.errors import SpecError
 from learner.simulator import Scenario
@@ -132,6 +135,7 @@ class VAWTEnv(gym.Env):
         count_ke: energy reward: count the change of the rotor's kinetic energy too.
         omega0_range: (lo, hi) [rad/s] of the initial rotor speed drawn per reset, or None.
         cut_in_rad_s: the cut-in guard [rad/s] (0: none).
+        cut_full_rad_s: the end of its soft start [rad/s] (None: cut_in_rad_s, no ramp).
         inputs: "six" (the RBFNN's inputs) or "four" (without I_L and V_L).
     """
 
@@ -141,7 +145,8 @@ class VAWTEnv(gym.Env):
                  reward: str = "energy", duration_s: float = DEFAULT_EPISODE_S,
                  noise_seed: int | None = None, noise: bool = True, q: float = 1.0,
                  count_ke: bool = False, omega0_range: tuple[float, float] | None = None,
-                 cut_in_rad_s: float = 0.0, inputs: str = "six"):
+                 cut_in_rad_s: float = 0.0, inputs: str = "six",
+                 cut_full_rad_s: float | None = None):
         if reward not in REWARD_CODES:
             raise SpecError(f"unknown reward {reward!r} ({', '.join(REWARD_CODES)})")
         self.plant = (PlantParams.from_knobs(plant, noise=noise) if isinstance(plant, str)
@@ -151,6 +156,10 @@ class VAWTEnv(gym.Env):
         self.count_ke = bool(count_ke)
         self.omega0_range = omega0_range
         self.cut_in = float(cut_in_rad_s)
+        self.cut_full = self.cut_in if cut_full_rad_s is None else float(cut_full_rad_s)
+        if not self.cut_full >= self.cut_in:
+            raise SpecError(f"cut_full_rad_s {self.cut_full:g} is below cut_in_rad_s "
+                            f"{self.cut_in:g}")
         self.episode_plant = self.plant
         self.i_max = self.plant.i_max_a
         self.i_quant = self.plant.quant.i_ref_a
@@ -205,8 +214,9 @@ class VAWTEnv(gym.Env):
         if self.tick >= self.scenario.n_ticks:  # the kernel would read past the wind's end
             raise RuntimeError("VAWT-v0: step() after the episode was truncated; call reset()")
         a = min(max(float(action[0]), -1.0), 1.0)
-        i_ref = (0.0 if self.z[1] < self.cut_in else
-                 round(0.5 * (a + 1.0) * self.i_max / self.i_quant) * self.i_quant)
+        g = guard_gain(self.z[1], self.cut_in, self.cut_full)  # the actor kernel's guard
+        i_ref = (0.0 if g == 0.0 else
+                 round(g * 0.5 * (a + 1.0) * self.i_max / self.i_quant) * self.i_quant)
         p, u, spc, dt = self._args
         sd, draws, quant, ex, f, gains, n_gain = self._sensors
         r = env_step(p, u, spc, dt, self.tick, i_ref, self.state, self.acc, sd, draws, quant, ex,

@@ -22,12 +22,21 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 
-from controller.actor import OBS_OFFSET, OBS_SCALE, SHIPPED_ACTOR, layers_policy, load_actor
-from controller.actor_kernel import actor_output
+from controller.actor import (
+    OBS_OFFSET,
+    OBS_SCALE,
+    SHIPPED_ACTOR,
+    actor_policy,
+    layers_policy,
+    load_actor,
+)
+from controller.actor_kernel import actor_output, guard_gain
 from controller.kernels import policy_step
 from controller.policies import kw2_policy
 from learner.ddpg import DdpgConfig, actor_layers, make_model, train_ddpg
+from learner.evaluate import Case, run_case
 from learner.gym_env import ENV_ID, VAWTEnv
+from learner.simulator import Scenario
 from plant_emulator.params import PlantParams
 from tests.actor_files import random_actor
 
@@ -105,8 +114,38 @@ def test_protection_trip_terminates_and_training_resets_are_seeded():
     assert all(np.array_equal(a[0], b[0]) for a, b in zip(first, second))
 
 
+def test_the_soft_start_guard_is_the_same_in_the_env_and_the_actor_kernel(tmp_path):
+    """cut_in .. cut_full: the actor's current scaled by (omega - cut_in) / (cut_full - cut_in);
+    the env with the actor's actions gives bench simulate's energies bit for bit."""
+    assert [guard_gain(w, 5.0, 12.0) for w in (4.99, 5.0, 8.5, 12.0, 30.0)] == [0, 0, 0.5, 1, 1]
+    assert [guard_gain(w, 5.0, 5.0) for w in (4.99, 5.0, 6.0)] == [0, 1, 1]  # the plain step
+    doc = json.loads(random_actor(tmp_path / "a.json").read_text())
+    doc["layers"][1]["bias"] = [1.0]  # a high current (~8.5 A), which the ramp scales down
+    path = tmp_path / "guarded.json"
+    path.write_text(json.dumps({**doc, "cut_in_rad_s": 5.0, "cut_full_rad_s": 12.0}))
+    policy = actor_policy(path)
+    wind, seconds, seed = "step:9", 30.0, 5
+    env = VAWTEnv(wind=wind, duration_s=seconds, noise_seed=seed, cut_in_rad_s=5.0,
+                  cut_full_rad_s=12.0)
+    env.reset(seed=0)
+    ramped, done = 0, False
+    while not done:
+        a = actor_output(policy.prm, env.estimates)
+        ramped += 5.0 < env.measurement[1] < 12.0
+        _, _, terminated, truncated, info = env.step(np.array([a]))
+        done = terminated or truncated
+    ref = Scenario(wind, seconds, seed=seed).run(policy).metrics
+    assert ramped > 50 and ref["energy_elec_J"] > 0.0
+    for key in ("energy_elec_J", "energy_aero_J", "ke_end_J", "max_omega_rad_s"):
+        assert info["metrics"][key] == ref[key], key
+    step = Scenario(wind, seconds, seed=seed).run(actor_policy(tmp_path / "a.json")).metrics
+    assert step["energy_elec_J"] != ref["energy_elec_J"]  # without cut_full: another run
+
+
 def test_a_short_seeded_ddpg_training_is_reproducible(tmp_path):
-    cfg = dict(episodes=3, episode_s=0.5, eval_every=2, progress=False, seed=4)
+    cfg = dict(episodes=3, episode_s=0.5, eval_every=2, progress=False, seed=4,
+               validation_winds=("dryden:seed=1500", "kaimal:mean=7,ti=0.25,seed=1501"),
+               validation_s=20.0, cut_full_rad_s=12.0)
     docs = [train_ddpg(DdpgConfig(**cfg), tmp_path / name) for name in ("a", "b")]
     assert docs[0]["episodes"] == 3 and docs[0]["env_steps"] == 150
     assert docs[0]["layers"] == docs[1]["layers"]  # same seed, same actor
@@ -116,6 +155,13 @@ def test_a_short_seeded_ddpg_training_is_reproducible(tmp_path):
     history = json.loads((tmp_path / "a" / "ddpg_training.json").read_text())
     sigmas = [e["sigma"] for e in history["history"]]
     assert sigmas[-1] == pytest.approx(0.1 * (1 - 1e-4) ** 150)  # the decay, once per step
+    # selection: the worst margin of efficiency_elec over mppt1's on the validation winds
+    mppt1 = [run_case(Case(w, 20.0, "mppt1", 101))["efficiency_elec"]
+             for w in cfg["validation_winds"]]
+    for v in history["validations"]:
+        assert v["score"] == min(e - m for e, m in zip(v["efficiency_elec"], mppt1))
+    assert doc["validation_score"] == max(v["score"] for v in history["validations"])
+    assert doc["cut_in_rad_s"] == 5.0 and doc["cut_full_rad_s"] == 12.0
 
 
 def test_exported_actor_in_numba_equals_the_torch_actor():
@@ -165,6 +211,7 @@ def test_torch_stays_out_of_the_controller_and_the_bus_nodes(tmp_path):
     ("ragged", "ragged"),
     ("bias too short", "layer 1 bias has shape 15, expected 16"),
     ("nan weight", "not a finite number"),
+    ("cut_full below cut_in", "'cut_full_rad_s' must be a number from cut_in_rad_s (5)"),
 ])
 def test_an_actor_file_that_is_not_one_is_one_line_exit_2(tmp_path, cli, content, needle):
     path = tmp_path / "actor.json"
@@ -181,6 +228,8 @@ def test_an_actor_file_that_is_not_one_is_one_line_exit_2(tmp_path, cli, content
             w1["bias"] = w1["bias"][:15]
         elif "nan" in content:
             w1["weight"][0][0] = float("nan")
+        elif "cut_full" in content:
+            doc.update(cut_in_rad_s=5.0, cut_full_rad_s=4.0)
         path.write_text(json.dumps(doc))
     status, out, err = cli("simulate", "--wind", "step:8", "--controller", f"ddpg:{path}",
                            "--duration", "1")
@@ -194,6 +243,8 @@ def test_an_actor_file_that_is_not_one_is_one_line_exit_2(tmp_path, cli, content
     (["--algo", "ddpg", "--stage", "1"], "--stage is an option of --algo rlmcmc"),
     (["--algo", "ddpg", "--episodes", "0"], "--episodes"),
     (["--episodes", "3"], "--episodes is an option of --algo ddpg"),
+    (["--cut-full", "9"], "--cut-full is an option of --algo ddpg"),
+    (["--algo", "ddpg", "--cut-in", "8", "--cut-full", "6"], "--cut-full must be within the cut-in (8)"),
     (["--algo", "ddpg", "--out", "{file}"], "exists and is not a directory"),
 ])
 def test_bad_train_input_is_one_line_exit_2(tmp_path, cli, argv, needle):
@@ -210,3 +261,4 @@ def test_the_shipped_actor_loads_with_its_provenance():
     assert doc["command"].startswith("bench train --algo ddpg") and "seed" in doc
     assert doc["episodes"] == 300 and doc["env_steps"] > 0 and doc["wall_s"] > 0
     assert " /" not in doc["command"] and '"/' not in SHIPPED_ACTOR.read_text()  # relative only
+

@@ -56,6 +56,10 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--cut-in", type=float, default=None, metavar="W",
                    help="--algo ddpg: I_L_ref = 0 below this measured omega_r [rad/s], in "
                         "training and in the actor (default 5, mppt1's guard; 0: none)")
+    p.add_argument("--cut-full", type=float, default=None, metavar="W",
+                   help="--algo ddpg: the end of the guard's soft start [rad/s]: from --cut-in "
+                        "to W the actor's current is scaled by (omega_r - cut_in) / (W - cut_in) "
+                        "(default: no ramp)")
     p.add_argument("--inputs", choices=["six", "four"], default=None,
                    help="--algo ddpg: the actor's inputs, the RBFNN's six (default) or four "
                         "(without I_L and V_L)")
@@ -100,7 +104,7 @@ def run(args) -> int:
     if args.algo == "ddpg":
         return run_ddpg(args)
     for name in ("episodes", "episode_seconds", "count_ke", "noise_min", "tau", "n_steps",
-                 "cut_in", "inputs"):
+                 "cut_in", "cut_full", "inputs"):
         if getattr(args, name) not in (None, False):
             raise SpecError(f"--{name.replace('_', '-')} is an option of --algo ddpg")
     if args.stage is None:
@@ -149,13 +153,19 @@ def run_ddpg(args) -> int:
         if not 0.0 <= args.cut_in <= 30.0:
             raise SpecError(f"--cut-in must be within 0 .. 30 rad/s, got {args.cut_in:g}")
         cfg.cut_in_rad_s = args.cut_in
+    if args.cut_full is not None:
+        if not cfg.cut_in_rad_s <= args.cut_full <= 30.0:
+            raise SpecError(f"--cut-full must be within the cut-in ({cfg.cut_in_rad_s:g}) .. 30 "
+                            f"rad/s, got {args.cut_full:g}")
+        cfg.cut_full_rad_s = args.cut_full
     with writing(outputs):
         doc = train_ddpg(cfg, out)
         if args.ship:
             shutil.copyfile(out / DDPG_FILES[0], SHIPPED_ACTOR)
     print(f"ddpg: {doc['episodes']} episodes, {doc['env_steps']} env steps in "
           f"{doc['wall_s']:.0f} s ({doc['env_steps_per_s']:.0f} steps/s); selected episode "
-          f"{doc['selected_episode']} (validation efficiency_elec {doc['validation_score']:.4f})"
+          f"{doc['selected_episode']} (validation: worst margin over mppt1 "
+          f"{doc['validation_score']:+.4f})"
           f" -> {out / DDPG_FILES[0]}" + (f", shipped to {SHIPPED_ACTOR}" if args.ship else ""))
     return 0
 
@@ -178,6 +188,8 @@ def _ddpg_argv(args) -> str:
         parts.append(f"--n-steps {args.n_steps}")
     if args.cut_in is not None:
         parts.append(f"--cut-in {args.cut_in:g}")
+    if args.cut_full is not None:
+        parts.append(f"--cut-full {args.cut_full:g}")
     if args.inputs is not None:
         parts.append(f"--inputs {args.inputs}")
     return " ".join(parts + ["--ship"] * args.ship)
