@@ -27,10 +27,11 @@ def _policy():
     return rbf_policy(np.array([3.0, 3.0, 1.0, 5.0, 5.0, 1.0, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3]))
 
 
-def rollout_timings(runs: int = 25) -> list[float]:
-    """Wall times [s] of warm 150 s rollouts (rbf policy, sensor noise on, plant step 1 ms)."""
+def rollout_timings(runs: int = 25, controller=None) -> list[float]:
+    """Wall times [s] of warm 150 s rollouts (the paper-RBF policy above, or ``controller``, a
+    spec or policy; sensor noise on, plant step 1 ms)."""
     scenario = _scenario(ROLLOUT_S)
-    policy = _policy()
+    policy = scenario.bind(controller) if controller is not None else _policy()
     scenario.run(policy)
     times = []
     for _ in range(runs):
@@ -83,12 +84,14 @@ def collect() -> dict:
 
     times = rollout_timings()
     median = statistics.median(times)
+    shipped = rollout_timings(controller="rlmcmc")
     steps = ROLLOUT_S / PlantParams().dt_plant_s
     python_s = uncompiled_rollout_s()
     figures = {
         "rollout_ms_150s": median * 1e3,
         "rollout_ms_150s_min": min(times) * 1e3,
         "rollout_runs": len(times),
+        "rollout_ms_150s_rlmcmc": statistics.median(shipped) * 1e3,
         "steps_per_s": steps / median,
         "python_rollout_ms_150s": python_s * 1e3,
         "python_steps_per_s": steps / python_s,

@@ -14,7 +14,7 @@ from dbc.database import THETA_SIZES
 from dbc.errors import SpecError
 
 DATA_DIR = Path(__file__).parent / "data"
-SHIPPED_STAGES = ("S3", "S2")  # the last training stage the project ships wins
+SHIPPED_STAGES = ("S4", "S3", "S2")  # the last training stage the project ships wins
 
 
 THETA_VERSION_MAX = 0xFFFF   # the bus's ParamVersion / BlockVersion are 16-bit: 0 .. 65535
@@ -114,7 +114,7 @@ def load_theta(path: str | Path) -> tuple[np.ndarray, dict]:
 
 
 def shipped_stage(available) -> str | None:
-    """The stage that ships among ``available`` stage names (theta_S3, else theta_S2)."""
+    """The stage that ships among ``available`` stage names (theta_S4, else S3, else S2)."""
     return next((stage for stage in SHIPPED_STAGES if stage in available), None)
 
 

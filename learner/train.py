@@ -2,6 +2,8 @@
 
 S1: step 8 m/s, 150 s, from theta_S0.  S2: sine 10 + 2 sin(0.2 t) m/s, 150 s, from theta_S1.
 S3: site adaptation from theta_S2 on TRAINING winds only (Dryden and Kaimal seeds >= 1000).
+S4: capturing the gusts: the rich RBF on gusty training winds with the energy reward, from the
+rich RBF fitted to the causal MPC's feedback law (learner/imitation.py).
 
 Each stage runs K pseudo-marginal MH chains in parallel; each chain's point estimate is the
 mean of its last 50 samples (the paper). The stage's theta is the point estimate of the chain
@@ -36,6 +38,9 @@ STAGE_WINDS = {
     3: (["dryden:seed=1000", "dryden:seed=1001",
          "kaimal:mean=8,ti=0.25,seed=1000", "kaimal:mean=7,ti=0.3,seed=1001",
          "kaimal:mean=6,ti=0.2,seed=1002"], 150.0),
+    4: (["kaimal:mean=5,ti=0.35,seed=1040", "kaimal:mean=6,ti=0.3,seed=1041",
+         "kaimal:mean=7,ti=0.35,seed=1042", "kaimal:mean=8,ti=0.25,seed=1043",
+         "kaimal:mean=9,ti=0.3,seed=1044", "dryden:seed=1045"], 150.0),
 }
 TRAINING_SEED_MIN = 1000  # random winds with seeds below this are reserved for evaluation
 SELECT_SEEDS = (101, 102, 103)

@@ -39,7 +39,7 @@ from controller.c.child import node_arguments
 from controller.node import ControllerNode
 from controller.runtime import ControllerRuntime
 from controller.specs import parse_controller
-from controller.thetas import load_theta, shipped_theta_path
+from controller.thetas import DATA_DIR, load_theta, shipped_theta_path
 from dbc.auth import controller_auth, load_key, next_freshness
 from dbc.bus import BusConfig
 from dbc.codec import Decoder, Encoder
@@ -291,10 +291,12 @@ class ScriptedPlantSuite:
         theta from the start gives them, and before it the shipped theta's."""
         key_file = tmp_path / "param.key"
         key_file.write_bytes(bytes(range(32)))
-        theta, doc = load_theta(shipped_theta_path())
+        doc = load_theta(shipped_theta_path())[1]
         version = int(doc["version"]) + 1
-        pushed = theta.copy()
-        pushed[6:] *= 0.8  # other weights: other commands
+        # a paper-policy theta (the shipped S3's with other weights): other commands than the
+        # shipped theta's on the scripted readings, whatever the shipped policy is
+        pushed = load_theta(DATA_DIR / "theta_S3.json")[0]
+        pushed[6:] *= 0.8
         pushed_file = tmp_path / "pushed.json"
         pushed_file.write_text(json.dumps({"policy": "rbf-paper", "theta": pushed.tolist(),
                                            "version": version}))

@@ -17,6 +17,7 @@ import pytest
 from controller.oracle import solve_oracle
 from controller.policies import rbf_policy
 from controller.thetas import DATA_DIR, load_theta
+from dbc.database import THETA_SIZES
 from dbc.errors import SpecError
 from learner.simulator import Scenario
 from plant_emulator.kernels import A_SIZE, S_SIZE
@@ -203,4 +204,4 @@ def test_the_shipped_thetas_still_load():
     assert shipped
     for path in shipped:
         theta, doc = load_theta(path)
-        assert theta.shape == (12,) and 0 <= doc["version"] <= 65535
+        assert theta.shape == (THETA_SIZES[doc["policy"]],) and 0 <= doc["version"] <= 65535

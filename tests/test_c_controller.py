@@ -35,7 +35,7 @@ from controller.node import ControllerNode
 from controller.policies import rbf_policy
 from controller.runtime import ControllerRuntime
 from controller.specs import parse_controller
-from controller.thetas import load_theta, shipped_theta_path
+from controller.thetas import DATA_DIR, load_theta, shipped_theta_path
 from dbc.auth import ParamKey, block_tag
 from dbc.bus import BusConfig
 from dbc.codec import Decoder, Encoder
@@ -71,6 +71,11 @@ def drive(build: Build, args: list[str], lines: list[str]) -> tuple[list[tuple[i
             report = json.loads(line[len("REPORT "):])
     assert report is not None
     return sent, report
+
+
+def shipped_version() -> int:
+    """ParamVersion of the shipped theta (its stage number)."""
+    return load_theta(shipped_theta_path())[1]["version"]
 
 
 def theta_args(path: Path, name: str | None = None) -> list[str]:
@@ -132,7 +137,7 @@ def test_golden_rlmcmc_frames_match_the_recorded_python_node(build: Build, recor
     same = sum(c == p for c, p in zip(sent, python))
     assert same == len(python), f"{len(python) - same} of {len(python)} frames differ"
     assert report["frames_rejected"] == 0 and report["policy"] == "c:rlmcmc"
-    assert report["policy_id"] == 7 and report["param_version"] == 3
+    assert report["policy_id"] == 7 and report["param_version"] == shipped_version()
 
 
 @pytest.mark.parametrize("policy", ["kw2", "rbf-rich"])
@@ -177,7 +182,7 @@ def test_child_arguments_run_the_shipped_theta(build: Build, recorded) -> None:
     args = node_arguments("c:rlmcmc", "vcan0", None)
     assert args[:2] == ["--channel", "vcan0"]
     sent, report = drive(build, args, plant_lines(recorded))
-    assert report["policy"] == "c:rlmcmc" and report["param_version"] == 3
+    assert report["policy"] == "c:rlmcmc" and report["param_version"] == shipped_version()
     assert sent == drive(build, theta_args(shipped_theta_path(), "rlmcmc"),
                          plant_lines(recorded))[0]
 
@@ -260,7 +265,8 @@ def test_stale_measurements_hold_the_last_output(build: Build) -> None:
 
 def block_lines(key: ParamKey | None, version: int, freshness: int, t0: float = 0.0,
                 tag: int | None = None, crc: int | None = None) -> list[str]:
-    theta = load_theta(shipped_theta_path())[0] * 1.01
+    """A block of a paper-policy theta (theta_S3 x 1.01: 12 values, BlockPolicy rbf-paper)."""
+    theta = load_theta(DATA_DIR / "theta_S3.json")[0] * 1.01
     frames = param_block_frames(Encoder(), version, theta, key=key,
                                 freshness=freshness if key else None, tag=tag, crc=crc)
     return [frame_line(t0 + 1e-3 * i, m.arbitration_id, m.data) for i, m in enumerate(frames)]
@@ -284,7 +290,8 @@ def test_authenticated_pushes(build: Build, tmp_path: Path) -> None:
              + block_lines(key, 7, 3001, t0=0.6, crc=1)
              + block_lines(None, 8, 0, t0=0.7)                         # no tag at all
              + ticks(4, 11, enc, 0.8))
-    sent, report = drive(build, [*theta_args(shipped_theta_path(), "rlmcmc"),
+    # the node runs theta_S3 (version 3), so the blocks of versions 4.. are newer
+    sent, report = drive(build, [*theta_args(DATA_DIR / "theta_S3.json"),
                                  "--key-file", str(key_file), "--highest", "1000"], lines)
     assert report["params_applied"] == 1 and report["param_applied_ticks"] == [2]
     assert report["param_version"] == 4 and report["policy_id"] == 4

@@ -11,6 +11,7 @@ import pytest
 
 from bench.cli import main as bench_main
 from bench.fleet_make import AGING_RANGES, draw_turbines
+from controller.thetas import load_theta, shipped_theta_path
 
 RELEARN = ["--iterations", "50", "--window", "12", "--heldout-duration", "20", "--no-progress"]
 
@@ -50,7 +51,8 @@ def test_fleet_relearn_same_thetas_on_both_engines(fleet, tmp_path, cli, ray_eng
     for row in report["turbines"][1:]:
         assert row["truth"] and set(row["heldout"]) == {"twin", "truth"}
         theta = json.loads(Path(row["theta"]).read_text())
-        assert theta["version"] == row["version"] and len(theta["theta"]) == 12
+        shipped = load_theta(shipped_theta_path())[1]
+        assert theta["version"] == row["version"] and theta["policy"] == shipped["policy"]
     status, out, err = cli("fleet", "relearn", str(fleet / "turbine-2"), "--out",
                            str(tmp_path / "ray"), "--engine", "ray", *RELEARN)
     assert status == 0, err

@@ -197,7 +197,7 @@ def test_rotor_kernel_follows_the_plant_and_its_sensitivities_are_exact():
     scenario = Scenario("dryden:seed=1007", 30.0, plant, seed=1)
     result = scenario.run("rlmcmc", record=True)
     omega_true, current = result.column("omega_rad_s"), result.column("i_l_a")
-    k0, n = 2000, 1000                                  # one 10 s segment from 20 s
+    k0, n = 1000, 1000                                  # one 10 s segment from 10 s
 
     def run(p: PlantParams, start: float):
         out, sens = np.empty(n), np.empty((n, D_SIZE))

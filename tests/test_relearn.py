@@ -18,7 +18,9 @@ import pytest
 
 from bench.cli import main
 from controller.policies import THETA_S0
-from dbc.database import MODE_PROTECTION
+from controller.thetas import load_theta, shipped_theta_path
+from dbc.database import MODE_PROTECTION, THETA_SIZES
+from learner.diagnostics import param_names
 from learner.logwindows import _full_ticks, cut_windows, denoise_wind, group_logs, read_run
 from learner.simulator import Scenario
 from plant_emulator.params import PlantParams
@@ -26,6 +28,7 @@ from plant_emulator.params import PlantParams
 WIND = "dryden:seed=1000"
 SENSOR_SD = PlantParams().noise.u_w_m_s   # 0.2 m/s
 FAST = ["--window", "20", "--iterations", "60", "--chains", "2", "--no-progress"]
+SHIPPED = load_theta(shipped_theta_path())[1]  # what rlmcmc runs and relearning starts from
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +65,7 @@ def rms(a: np.ndarray, b: np.ndarray) -> float:
 def test_log_becomes_windows_with_the_true_wind_and_the_logged_start_state(log):
     run = read_run(group_logs([log])[0])
     assert run.first_tick == 0 and run.n_ticks == 6000 and run.complete
-    assert run.param_versions == [3] and run.metadata["wind"] == WIND
+    assert run.param_versions == [SHIPPED["version"]] and run.metadata["wind"] == WIND
     cut = cut_windows(run, 0, 20.0)
     # the safe law (controller killed at tick 2500) costs the window 20..40 s, and only it
     assert [w.start_s for w in cut.windows] == [0.0, 40.0]
@@ -135,19 +138,20 @@ def test_rotated_and_cut_logs_give_the_same_windows(log, tmp_path):
 def test_relearn_writes_a_loadable_theta_of_the_next_version(log, tmp_path):
     out = tmp_path / "new.json"
     doc = relearn("--log", str(log), "--theta", "rlmcmc", "--out", str(out), *FAST, "--seed", "3")
-    assert doc["policy"] == "rbf-paper" and len(doc["theta"]) == 12 and doc["version"] == 4
-    assert doc["parent_version"] == 3 and doc["reward"] == "energy" and doc["seed"] == 3
+    n = THETA_SIZES[SHIPPED["policy"]]
+    assert doc["policy"] == SHIPPED["policy"] and len(doc["theta"]) == n
+    assert doc["version"] == SHIPPED["version"] + 1 and doc["parent_version"] == SHIPPED["version"]
+    assert doc["reward"] == "energy" and doc["seed"] == 3
     assert doc["windows"] == [{"run": 0, "start_s": 0.0}, {"run": 0, "start_s": 40.0}]
     assert doc["logs"] == [[str(log)]] and doc["command"].startswith("bench relearn --log")
     assert doc["log_J"] >= doc["log_J_theta0"]                    # the guard's promise
     report_dir = tmp_path / "new.report"
     report = json.loads((report_dir / "report.json").read_text())
     assert report["windows_used"] == 2 and report["windows_skipped"] == 1
-    assert set(report["diagnostics"]["rhat"]) == {f"sigma_{j}" for j in range(1, 7)} | {
-        f"w_{i}" for i in range(1, 7)}
+    assert set(report["diagnostics"]["rhat"]) == set(param_names(n))
     for png in ("windows.png", "trace.png"):
         assert (report_dir / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert np.load(report_dir / "chains.npz")["samples"].shape == (2, 61, 12)
+    assert np.load(report_dir / "chains.npz")["samples"].shape == (2, 61, n)
     sim = subprocess.run([sys.executable, "-m", "bench", "simulate", "--controller",
                           f"rbf:{out}", "--wind", "dryden:seed=1", "--duration", "30", "--json"],
                          capture_output=True, text=True, timeout=120)
@@ -178,9 +182,7 @@ def test_guard_keeps_the_input_theta_when_the_candidate_is_worse(log, tmp_path, 
     monkeypatch.setattr(rl, "select_chain", lambda target, chains: (0, THETA_S0.copy(), [0.0]))
     doc = relearn("--log", str(log), "--theta", "rlmcmc", "--out", str(tmp_path / "g.json"),
                   *FAST, "--iterations", "50", "--chains", "1")
-    shipped = json.loads((Path(rl.__file__).parents[1] / "controller/data/theta_S3.json")
-                         .read_text())
-    assert doc["theta"] == shipped["theta"] and doc["version"] == shipped["version"] + 1
+    assert doc["theta"] == SHIPPED["theta"] and doc["version"] == SHIPPED["version"] + 1
     assert doc["guard"]["kept_input"] and "kept the input" in doc["guard"]["note"]
     assert doc["log_J_candidate"] < doc["log_J_theta0"] == doc["log_J"]
 

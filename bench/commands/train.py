@@ -1,7 +1,7 @@
 """`bench train`: the RL-MCMC training stages (pseudo-marginal MH over the RBF policy weights),
 or with --algo ddpg the paper's DDPG baseline (stable-baselines3 on the VAWT-v0 env).
 
-    bench train --stage 1|2|3|all [--iterations N] [--chains K] [--seed N] [--out DIR]
+    bench train --stage 1|2|3|4|all [--iterations N] [--chains K] [--seed N] [--out DIR]
                 [--policy paper|rich] [--reward paper|energy] [--adaptive] [--step S] [--q Q]
                 [--init THETA.json] [--noise on|off] [--ship]
     bench train --algo ddpg [--episodes N] [--episode-seconds S] [--seed N] [--out DIR]
@@ -9,8 +9,10 @@ or with --algo ddpg the paper's DDPG baseline (stable-baselines3 on the VAWT-v0 
 
 Stage 1: step 8 m/s, 150 s, from theta_S0. Stage 2: sine 10 + 2 sin(0.2 t), 150 s, from theta_S1
 (this run's, else --init, else DIR/theta_S1.json, else the shipped one). Stage 3: site adaptation
-from theta_S2 on training winds (Dryden and Kaimal seeds >= 1000). Writes DIR/theta_S<k>.json,
-chains_S<k>.npz, diagnostics_S<k>.json and trace_S<k>.png; --ship also copies the theta files to
+from theta_S2 on training winds (Dryden and Kaimal seeds >= 1000). Stage 4: capturing the gusts,
+the rich RBF with the energy reward on gusty training winds, from the rich RBF fitted to the causal
+MPC's law (DIR/imitation_S4.json and .png). Writes DIR/theta_S<k>.json, chains_S<k>.npz,
+diagnostics_S<k>.json and trace_S<k>.png; --ship also copies the theta files to
 controller/data/ (what `--controller rlmcmc` uses). --algo ddpg writes DIR/ddpg_actor.json and
 ddpg_training.json; --ship copies the actor to controller/data/ (`--controller ddpg`); docs/ddpg.md.
 """
@@ -29,6 +31,7 @@ from bench.commands.common import (
 )
 
 STAGE_FILES = ("theta_S{k}.json", "chains_S{k}.npz", "diagnostics_S{k}.json", "trace_S{k}.png")
+STAGES_ALL = (1, 2, 3)  # --stage all: the paper's stages and site adaptation
 DDPG_FILES = ("ddpg_actor.json", "ddpg_training.json")
 ALGOS = ("rlmcmc", "ddpg")
 # options of the RL-MCMC stages only (None unless given): refused with --algo ddpg
@@ -37,12 +40,13 @@ RLMCMC_ONLY = ("stage", "iterations", "policy", "q", "step", "wind", "duration",
 
 
 def add_subparser(subparsers) -> None:
-    p = subparsers.add_parser("train", help="RL-MCMC training stages (S1, S2, S3 site adaptation)",
+    p = subparsers.add_parser("train", help="RL-MCMC training stages (S1, S2, S3 site adaptation, "
+                              "S4 gusts)",
                               description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algo", choices=ALGOS, default="rlmcmc",
                    help="rlmcmc (default): the MH stages; ddpg: the paper's DDPG baseline")
-    p.add_argument("--stage", choices=["1", "2", "3", "all"], default=None,
+    p.add_argument("--stage", choices=["1", "2", "3", "4", "all"], default=None,
                    help="RL-MCMC stage(s), required with --algo rlmcmc")
     p.add_argument("--episodes", type=positive_int, default=None,
                    help="--algo ddpg: training episodes (default 300, the paper's)")
@@ -68,18 +72,20 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--count-ke", action="store_true",
                    help="--algo ddpg, energy reward: count the rotor's kinetic energy change too")
     p.add_argument("--iterations", type=int, default=None,
-                   help="MH iterations per chain (default 400 for S1/S2, 300 for S3)")
+                   help="MH iterations per chain (default 400 for S1/S2, 300 for S3/S4)")
     p.add_argument("--chains", type=int, default=2, help="parallel chains (default 2)")
     p.add_argument("--seed", type=seed_number, default=1)
     p.add_argument("--out", default="out/train", help="output directory (default out/train)")
     p.add_argument("--policy", choices=["paper", "rich"], default=None,
-                   help="paper: 12 parameters; rich: a weight per node and input (42)")
+                   help="paper: 12 parameters; rich: a weight per node and input (42); default "
+                        "paper, rich in stage 4")
     p.add_argument("--reward", choices=["paper", "energy"], default=None,
-                   help="default paper (rlmcmc), energy (ddpg)")
+                   help="default paper (rlmcmc stages 1-3), energy (stage 4, ddpg)")
     p.add_argument("--q", type=float, default=None,
                    help="reward weight (default 1e5 paper, 2000 energy)")
     p.add_argument("--step", type=float, default=None,
-                   help="proposal sd per parameter (default 1.0 = the paper's Sigma; 0.5 in S3)")
+                   help="proposal sd per parameter (default 1.0 = the paper's Sigma; 0.5 in "
+                        "S3, S4)")
     p.add_argument("--adaptive", action="store_true",
                    help="Robbins-Monro proposal scaling to 0.234 acceptance (not the paper's)")
     p.add_argument("--rehearse", action="store_true",
@@ -108,9 +114,7 @@ def run(args) -> int:
         if getattr(args, name) not in (None, False):
             raise SpecError(f"--{name.replace('_', '-')} is an option of --algo ddpg")
     if args.stage is None:
-        raise SpecError("--stage is required with --algo rlmcmc (1, 2, 3 or all)")
-    args.policy = args.policy or "paper"
-    args.reward = args.reward or "paper"
+        raise SpecError("--stage is required with --algo rlmcmc (1, 2, 3, 4 or all)")
     return run_rlmcmc(args)
 
 
@@ -199,19 +203,24 @@ def run_rlmcmc(args) -> int:
     from pathlib import Path
 
     from controller.thetas import DATA_DIR, load_theta
+    from dbc.errors import SpecError
     from learner.train import check_mh_settings
-    from learner.train_stages import TrainPlan, train_stages
+    from learner.train_stages import IMITATION_FILES, STAGE4_POLICY, TrainPlan, train_stages
 
     check_mh_settings(args.iterations, args.chains, args.step, args.q)
     out = Path(args.out)
-    stages = (1, 2, 3) if args.stage == "all" else (int(args.stage),)
+    stages = STAGES_ALL if args.stage == "all" else (int(args.stage),)
+    if 4 in stages and args.policy == "paper":
+        raise SpecError(STAGE4_POLICY)
     if args.init:
         load_theta(args.init)
     check_rollouts(stages, args)
     names = tuple(name.format(k=k) for k in stages for name in STAGE_FILES)
+    thetas = names[::len(STAGE_FILES)]
+    names += IMITATION_FILES * (4 in stages and not args.init)
     outputs = [Output("--out", out, "dir", writes=names)]
     if args.ship:
-        outputs.append(Output("--ship", DATA_DIR, "dir", writes=names[::len(STAGE_FILES)]))
+        outputs.append(Output("--ship", DATA_DIR, "dir", writes=thetas))
     plan = TrainPlan(stages, out, iterations=args.iterations, chains=args.chains,
                      seed=args.seed, policy=args.policy, reward=args.reward, q=args.q,
                      step=args.step, adaptive=args.adaptive, rehearse=args.rehearse,
