@@ -4,10 +4,12 @@ PNG figures and results.json.
 Sections: (1) step 10 m/s onset, rlmcmc(theta_S2) vs mppt1 vs kw2 vs oracle; (2) the paper's
 Dryden realistic wind (seed 1, 600 s): efficiency table with each controller's ratio to the
 oracle; (3) the 10-seed table (seeds 1..10): energy_error_J per seed, mean and SD; (4) S0, S1,
-S2, S3 side by side; (5) held-out winds (Dryden seeds 11..20, gusty Kaimal) vs kw2 and the
+S2, S3, S4 side by side; (5) held-out winds (Dryden seeds 11..20, gusty Kaimal) vs kw2 and the
 oracle; (6) the paper's numbers beside ours; (7) with a shipped DDPG actor, its rows and the
-training cost of DDPG and RL-MCMC (docs/ddpg.md). A learned controller is judged only on winds it
-was not trained on (training used step 8, the sine, and random winds with seeds >= 1000).
+training cost of DDPG and RL-MCMC (docs/ddpg.md); (8) with ``gusts`` (a `bench gusts` report),
+its table per wind class (docs/learning.md, "Capturing the gusts"). A learned controller is
+judged only on winds it was not trained on (training used step 8, the sine, and random winds
+with seeds >= 1000).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ PAPER = {"dryden_eff_rlmcmc": 0.89, "dryden_eff_mppt": 0.78,
          "ten_sd": {"rlmcmc": 732, "mppt1": 15309, "mppt2": 27411}}
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+STAGES = ("S1", "S2", "S3", "S4")  # the training stages' theta files a theta folder may hold
 
 
 def _shown(path: Path) -> str:
@@ -44,7 +47,7 @@ def _shown(path: Path) -> str:
 
 def _load_thetas(theta_dir: Path, extra: dict[str, str]) -> dict[str, list[float]]:
     thetas = {"S0": [float(x) for x in THETA_S0]}
-    for s in ("S1", "S2", "S3"):
+    for s in STAGES:
         p = theta_dir / f"theta_{s}.json"
         if p.exists():
             thetas[s] = [float(x) for x in load_theta(p)[0]]
@@ -94,7 +97,7 @@ def training_cost(theta_dir: Path) -> dict:
     training: RL-MCMC from the theta files (iterations x chains x winds x ticks per rollout, the
     selection's rollouts not counted), DDPG from the shipped actor's provenance."""
     cost: dict = {}
-    for s in ("S1", "S2", "S3"):
+    for s in STAGES:
         p = Path(theta_dir) / f"theta_{s}.json"
         if p.exists():
             doc = load_theta(p)[1]
@@ -116,7 +119,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
               extra: dict[str, str] | None = None, processes: int | None = None,
               progress: bool = True, oracle: str = "auto", *, duration_s: float | None = None,
               seeds: list[int] | None = None, held: list[str] | None = None,
-              onset_s: float = 150.0) -> dict:
+              onset_s: float = 150.0, gusts: Path | None = None) -> dict:
     """Run the protocol and write report.md, results.json and the PNGs into ``out``.
 
     The keyword-only overrides (shorter winds, fewer seeds) exist for the tests."""
@@ -149,7 +152,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
     results["onset_traces_file"] = "onset_step10.png"
 
     # 2 + 3 + 4. Dryden seeds: all controllers and stages
-    stage_names = [s for s in ("S0", "S1", "S2", "S3") if s in thetas] + list(extra or {})
+    stage_names = [s for s in ("S0", *STAGES) if s in thetas] + list(extra or {})
     ctrls = ["rlmcmc", "mppt1", "mppt2", "kw2", "oracle"] + stage_names + ddpg
     oracle_seeds = seeds if (oracle == "all" or (oracle == "auto" and not quick)) else seeds[:1]
     cases, keys = [], []
@@ -203,7 +206,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
     report_figures.plot_ten(out / "ten_seeds_energy_error.png", ten, seeds)
     # the learning check: S2 beats S0 and mppt1 on every seed, aero and elec
     checks = {}
-    for name in [n for n in ("S2", "S3") if n in thetas]:
+    for name in [n for n in STAGES[1:] if n in thetas]:
         checks[name] = {other: all(
             table[name][s][k] > table[other][s][k] for s in seeds
             for k in ("efficiency_aero", "efficiency_elec")) for other in ("S0", "mppt1")}
@@ -217,8 +220,8 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
     held = held or ([f"dryden:seed={s}" for s in (range(11, 14) if quick else range(11, 21))]
             + [f"kaimal:mean=8,ti=0.25,seed={s}" for s in (range(1, 3) if quick else range(1, 6))]
             + [f"kaimal:mean=7,ti=0.35,seed={s}" for s in (range(6, 7) if quick else range(6, 11))])
-    held_ctrls = [c for c in ("S2", "S3") if c in thetas] + list(extra or {}) + ["kw2", "mppt1",
-                                                                                  "oracle"] + ddpg
+    held_ctrls = [c for c in STAGES[1:] if c in thetas] + list(extra or {}) + ["kw2", "mppt1",
+                                                                                "oracle"] + ddpg
     oracle_held = set(held if oracle == "all" else [held[0], held[-1]] if (quick or len(held) < 16)
                       else [held[0], held[1], held[2], held[10], held[11], held[15]])
     cases, keys = [], []
@@ -256,10 +259,27 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
     results["heldout"] = {"winds": held_rows, "summary": summary}
     results["paper"] = PAPER
     results["training_cost"] = training_cost(theta_dir)
+    if gusts is not None:
+        results["gusts"] = gusts_table(Path(gusts))
     results["wall_s"] = time.perf_counter() - t_start
     (out / "results.json").write_text(json.dumps(results, indent=1, default=_json_default) + "\n")
     (out / "report.md").write_text(report_markdown.markdown(results, stage_names, held_ctrls))
     return results
+
+
+def gusts_table(folder: Path) -> dict:
+    """The per-class table of a `bench gusts` report (``folder``/report.json): its settings, and
+    per wind class the winds and each controller's mean, min and share of the oracle's gain."""
+    path = folder / "report.json"
+    try:
+        doc = json.loads(path.read_text())
+        classes = {name: {"winds": row["winds"], "controllers": row["controllers"]}
+                   for name, row in doc["classes"].items()}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise SpecError(f"--gusts {_shown(folder)}: not a `bench gusts` report ({path.name}: "
+                        f"{exc})") from None
+    return {"source": _shown(folder), "duration_s": doc.get("duration_s"),
+            "mpc": doc.get("mpc"), "classes": classes}
 
 
 def _json_default(x):

@@ -118,8 +118,32 @@ def markdown(r: dict, stage_names, held_ctrls) -> str:
           "site adaptation on training winds (seeds >= 1000). See docs/learning.md.",
           ""]
     L += ddpg_section(r)
+    L += gusts_section(r)
     L += [f"Wall time: {r['wall_s']:.0f} s.", ""]
     return "\n".join(L)
+
+
+def gusts_section(r: dict) -> list[str]:
+    """Section 8: the per-class table of the `bench gusts` report given with --gusts."""
+    g = r.get("gusts")
+    if not g:
+        return []
+    names = [c for c in ("rlmcmc", "mpc", "oracle")
+             if all(c in row["controllers"] for row in g["classes"].values())]
+    L = ["## 8. Capturing the gusts: E_elec / kw2 per wind class", "",
+         f"From `bench gusts` ({g['source']}/report.md): {g['duration_s']:g} s held-out winds "
+         f"(seeds < 1000), sensor noise on, mpc = `{g['mpc']}`, rlmcmc = the shipped theta; "
+         "class mean (min); share = the part of the oracle's gain over kw2 each takes.", "",
+         "| wind class | " + " | ".join(names) + " | " + " | ".join(
+             f"{c} share" for c in names if c != "oracle") + " |",
+         "|---" + "|---:" * (2 * len(names) - 1) + "|"]
+    for name, row in g["classes"].items():
+        cs = row["controllers"]
+        cells = [f"{cs[c]['mean']:.4f} ({cs[c]['min']:.4f})" for c in names]
+        cells += ["-" if cs[c]["share_of_oracle_gain"] is None
+                  else f"{cs[c]['share_of_oracle_gain']:.0%}" for c in names if c != "oracle"]
+        L.append(f"| {name} | " + " | ".join(cells) + " |")
+    return L + [""]
 
 
 def ddpg_section(r: dict) -> list[str]:
