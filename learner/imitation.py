@@ -166,7 +166,8 @@ def law_figure(theta: np.ndarray, law: tuple, path: Path | None = None,
             x[ACTIVE[1]] = om
             fit.append(min(max(rbf_output(pol.prm, x, True), 0.0), pol.prm[0]))
         ax.plot(omega_grid, table[k], ".", ms=3, color=colour, label=f"mpc, U_w {u_grid[k]:g} m/s")
-        ax.plot(omega_grid, fit, "-", lw=1.2, color=colour, label="rich RBF fit")
+        ax.plot(omega_grid, fit, "-", lw=1.2, color=colour,
+                label="rich RBF fit (lines)" if n == 0 else None)
         seen = weights[k] > 0.1
         if seen.any():
             ax.axvspan(omega_grid[seen][0], omega_grid[seen][-1], ymin=0.0, ymax=0.03 + 0.02 * n,
