@@ -262,3 +262,13 @@ def test_the_shipped_actor_loads_with_its_provenance():
     assert doc["episodes"] == 300 and doc["env_steps"] > 0 and doc["wall_s"] > 0
     assert " /" not in doc["command"] and '"/' not in SHIPPED_ACTOR.read_text()  # relative only
 
+
+def test_the_shipped_actor_beats_mppt1_on_every_dryden_seed():
+    """The acceptance of docs/ddpg.md: efficiency_elec above mppt1's on each of the paper's ten
+    Dryden seeds (600 s, sensor-noise seed 1, from 1 rad/s: bench reproduce's cases)."""
+    if not SHIPPED_ACTOR.exists():
+        pytest.skip("no actor shipped (bench train --algo ddpg --ship)")
+    margins = {s: run_case(Case(f"dryden:seed={s}", 600.0, "ddpg", 1))["efficiency_elec"]
+               - run_case(Case(f"dryden:seed={s}", 600.0, "mppt1", 1))["efficiency_elec"]
+               for s in range(1, 11)}
+    assert min(margins.values()) > 0.0, margins
