@@ -191,14 +191,34 @@ def test_bench_train_writes_theta_chains_and_diagnostics(tmp_path):
     assert (out / "trace_S1.png").stat().st_size > 1000
 
 
+def test_bench_train_on_ray_gives_the_local_thetas(tmp_path, ray_engine):
+    """--engine ray runs the chains as Ray tasks: the same chains and theta as the local pool."""
+    from bench.cli import main
+
+    common = ["train", "--stage", "1", "--iterations", "50", "--chains", "2", "--seed", "4",
+              "--duration", "20", "--no-progress"]
+    assert main([*common, "--out", str(tmp_path / "local")]) == 0
+    assert main([*common, "--out", str(tmp_path / "ray"), "--engine", "ray"]) == 0
+    local, ray = (json.loads((tmp_path / d / "theta_S1.json").read_text()) for d in ("local", "ray"))
+    assert ray["theta"] == local["theta"] and ray["log_J"] == local["log_J"]
+    assert "--engine ray" in ray["command"] and "--engine" not in local["command"]
+    a, b = (np.load(tmp_path / d / "chains_S1.npz") for d in ("local", "ray"))
+    assert np.array_equal(a["samples"], b["samples"])
+
+
 def test_bench_train_rejects_bad_input(tmp_path, capsys):
     from bench.cli import main
 
     assert main(["train", "--stage", "1", "--iterations", "10", "--out", str(tmp_path)]) == 2
     assert main(["train", "--stage", "2", "--out", str(tmp_path / "none"),
                  "--init", str(tmp_path / "missing.json")]) == 2
+    assert main(["train", "--algo", "ddpg", "--engine", "ray", "--out", str(tmp_path / "d")]) == 2
+    assert main(["train", "--stage", "1", "--ray-address", "127.0.0.1:1", "--out",
+                 str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all("error" in line for line in err)
+    assert len(err) == 4 and all("error" in line for line in err)
+    assert "--engine is an option of --algo rlmcmc" in err[2] and "--engine ray" in err[3]
+    assert not (tmp_path / "d").exists() and not (tmp_path / "r").exists()
 
 
 def test_stage3_refuses_evaluation_seeds():

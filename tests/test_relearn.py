@@ -176,6 +176,15 @@ def test_same_seed_same_theta_whatever_the_processes(log, tmp_path):
     assert a["theta"] == b["theta"] and a["log_J"] == b["log_J"]
 
 
+def test_relearn_on_ray_gives_the_local_theta(log, tmp_path, ray_engine):
+    common = ["--log", str(log), "--theta", "rlmcmc", *FAST, "--iterations", "50", "--seed", "5",
+              "--twin", "nominal"]
+    a = relearn(*common, "--out", str(tmp_path / "a.json"))
+    b = relearn(*common, "--out", str(tmp_path / "b.json"), "--engine", "ray")
+    assert a["theta"] == b["theta"] and a["log_J"] == b["log_J"]
+    assert "--engine ray" in b["command"]
+
+
 def test_guard_keeps_the_input_theta_when_the_candidate_is_worse(log, tmp_path, monkeypatch):
     import learner.relearn as rl
 

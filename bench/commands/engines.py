@@ -1,5 +1,6 @@
 """--engine, --ray-address and --workers, shared by the verbs that run independent jobs
-(`bench sweep`, `bench fleet`, `bench reproduce`; learner/engine.py, docs/fleet.md)."""
+(`bench sweep`, `bench fleet`, `bench reproduce`, `bench train`, `bench relearn`;
+learner/engine.py, docs/fleet.md)."""
 
 from __future__ import annotations
 

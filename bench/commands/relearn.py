@@ -3,8 +3,10 @@
     bench relearn --log FILE.mcap [--log ...] --theta IN.json|rlmcmc --out OUT.json
                   [--window S] [--iterations N] [--chains K] [--seed N] [--reward energy|paper]
                   [--q Q] [--step S] [--adaptive] [--noise on|off]
-                  [--twin identify|nominal|TWIN.json] [--plant K=V,...] [--smoothing spectral|wiener|none] [--max-windows N] [--report DIR]
-                  [--allow-evaluation-winds] [--processes N] [--no-progress] [--json]
+                  [--twin identify|nominal|TWIN.json] [--plant K=V,...]
+                  [--smoothing spectral|wiener|none] [--max-windows N] [--report DIR]
+                  [--allow-evaluation-winds] [--processes N] [--engine local|ray]
+                  [--ray-address HOST:PORT] [--no-progress] [--json]
 
 Cuts the logs (`bench run --log`, rotated parts included) into windows of S seconds of simulated
 time, skips windows with missing ticks, safe-law or protection, identifies the turbine's twin
@@ -14,7 +16,7 @@ removed) rolling out the twin, and writes OUT.json (version + 1) only if it scor
 well as the input on those windows and that twin; otherwise OUT holds the input's values, with
 a note. The twin goes beside OUT (OUT's name + ".twin.json"); the report scores the nominal kw2
 and kw2 on the twin beside the thetas. Report (JSON, PNGs, chains) in DIR, default OUT's name +
-".report".
+".report". --engine ray runs the chains as Ray tasks (docs/fleet.md); the theta is the same.
 Decisions: learner/relearn.py and learner/logwindows.py.
 """
 
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 
 from bench.commands.common import Output, positive_int, positive_seconds, seed_number, writing
+from bench.commands.engines import add_engine_args, engine_from_args
 
 REPORT_FILES = ("report.json", "chains.npz", "trace.png", "windows.png")  # learner/relearn.py
 REASONS = {"missing_ticks": "missing ticks", "safe_law_ticks": "safe law",
@@ -68,6 +71,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--allow-evaluation-winds", action="store_true",
                    help="accept logs of random winds with seeds < 1000 (reserved for evaluation)")
     p.add_argument("--processes", type=positive_int, default=None)
+    add_engine_args(p, workers=False)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.set_defaults(func=run)
@@ -84,10 +88,12 @@ def _command(args: argparse.Namespace) -> str:
               "--iterations", str(args.iterations), "--chains", str(args.chains),
               "--seed", str(args.seed), "--reward", args.reward, "--step", f"{args.step:g}",
               "--noise", args.noise, "--twin", args.twin, "--smoothing", args.smoothing]
-    for name in ("q", "plant", "max_windows", "report", "processes"):
+    for name in ("q", "plant", "max_windows", "report", "processes", "ray_address"):
         value = getattr(args, name)
         if value not in (None, ""):
             parts += [f"--{name.replace('_', '-')}", str(value)]
+    if args.engine != "local":
+        parts += ["--engine", args.engine]
     for flag in ("adaptive", "allow_evaluation_winds"):
         if getattr(args, flag):
             parts.append(f"--{flag.replace('_', '-')}")
@@ -116,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from collections import Counter
 
+    from learner.engine import using
     from learner.relearn import RelearnConfig, relearn
     from learner.train import check_mh_settings
 
@@ -130,7 +137,9 @@ def run(args: argparse.Namespace) -> int:
     outputs = [Output("--out", cfg.out), Output("--report", cfg.report_dir, "dir",
                                                  writes=REPORT_FILES),
                Output("--out's twin", cfg.twin_out)]
-    with writing(outputs, _inputs(args)):  # no output may be a log or the input theta
+    # no output may be a log or the input theta
+    with writing(outputs, _inputs(args)), engine_from_args(args, args.processes) as engine, \
+            using(engine):
         report = relearn(cfg)
     for text in report["warnings"]:
         sys.stderr.write(f"bench relearn: warning: {text}\n")

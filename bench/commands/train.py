@@ -3,7 +3,7 @@ or with --algo ddpg the paper's DDPG baseline (stable-baselines3 on the VAWT-v0 
 
     bench train --stage 1|2|3|4|all [--iterations N] [--chains K] [--seed N] [--out DIR]
                 [--policy paper|rich] [--reward paper|energy] [--adaptive] [--step S] [--q Q]
-                [--init THETA.json] [--noise on|off] [--ship]
+                [--init THETA.json] [--noise on|off] [--engine local|ray] [--ship]
     bench train --algo ddpg [--episodes N] [--episode-seconds S] [--seed N] [--out DIR]
                 [--reward energy|paper] [--count-ke] [--noise-min S] [--ship]
 
@@ -15,6 +15,7 @@ MPC's law (DIR/imitation_S4.json and .png). Writes DIR/theta_S<k>.json, chains_S
 diagnostics_S<k>.json and trace_S<k>.png; --ship also copies the theta files to
 controller/data/ (what `--controller rlmcmc` uses). --algo ddpg writes DIR/ddpg_actor.json and
 ddpg_training.json; --ship copies the actor to controller/data/ (`--controller ddpg`); docs/ddpg.md.
+--engine ray runs the MH chains as Ray tasks (docs/fleet.md); the thetas are the same.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from bench.commands.common import (
     spec_files,
     writing,
 )
+from bench.commands.engines import add_engine_args, engine_from_args
 
 STAGE_FILES = ("theta_S{k}.json", "chains_S{k}.npz", "diagnostics_S{k}.json", "trace_S{k}.png")
 STAGES_ALL = (1, 2, 3)  # --stage all: the paper's stages and site adaptation
@@ -99,6 +101,7 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--init", default=None, help="theta file to start the first stage from")
     p.add_argument("--noise", choices=["on", "off"], default="on")
     p.add_argument("--processes", type=positive_int, default=None)
+    add_engine_args(p, workers=False)
     p.add_argument("--ship", action="store_true", help="copy the theta files to controller/data/")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
@@ -129,6 +132,7 @@ def run_ddpg(args) -> int:
     given = [n for n in RLMCMC_ONLY if getattr(args, n) is not None]
     given += ["chains"] * (args.chains != 2) + ["adaptive"] * args.adaptive
     given += ["rehearse"] * args.rehearse + ["noise"] * (args.noise != "on")
+    given += ["engine"] * (args.engine != "local") + ["ray_address"] * bool(args.ray_address)
     if given:
         raise SpecError(f"--{given[0].replace('_', '-')} is an option of --algo rlmcmc, not ddpg")
     from learner.ddpg import DdpgConfig, train_ddpg
@@ -204,6 +208,7 @@ def run_rlmcmc(args) -> int:
 
     from controller.thetas import DATA_DIR, load_theta
     from dbc.errors import SpecError
+    from learner.engine import using
     from learner.train import check_mh_settings
     from learner.train_stages import IMITATION_FILES, STAGE4_POLICY, TrainPlan, train_stages
 
@@ -227,7 +232,8 @@ def run_rlmcmc(args) -> int:
                      winds=args.wind, duration_s=args.duration, noise=args.noise == "on",
                      processes=args.processes, progress=not args.no_progress,
                      command="bench train " + _argv_of(args), init=args.init, ship=args.ship)
-    with writing(outputs, [args.init, *spec_files(*(args.wind or []))]):
+    with writing(outputs, [args.init, *spec_files(*(args.wind or []))]), \
+            engine_from_args(args, args.processes) as engine, using(engine):
         for done in train_stages(plan):
             doc, diag = done.doc, done.diagnostics
             print(f"S{done.stage}: log J {doc['log_J_theta0']:.4g} -> {doc['log_J']:.4g}, "
@@ -269,6 +275,8 @@ def _argv_of(args) -> str:
         parts.append(f"--duration {args.duration:g}")
     if args.processes is not None:
         parts.append(f"--processes {args.processes}")
+    if args.engine != "local":
+        parts.append(f"--engine {args.engine}")
     if args.noise != "on":
         parts.append("--noise off")
     return " ".join(parts)
