@@ -12,6 +12,8 @@ import pytest
 from bench.cli import main
 from controller.mpc import MpcSettings
 from controller.policies import rbf_policy
+from controller.thetas import load_theta, shipped_theta_path
+from learner.gusts import wind_classes
 from learner.imitation import ACTIVE, imitation_theta, mpc_law
 from learner.simulator import Scenario
 from learner.train import theta_s0
@@ -69,3 +71,20 @@ def test_stage4_refuses_the_paper_policy(tmp_path, capsys):
                  "--out", str(tmp_path / "t"), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "rich" in err[0], err
+
+
+def test_the_shipped_rlmcmc_takes_the_gusts_on_held_out_winds():
+    """The issue's bounds on `bench gusts`' held-out winds (600 s, noise on, noise seed 1): the
+    shipped rlmcmc >= 1.005 x kw2's E_elec on average at ti 0.35, >= 0.995 x on every Dryden and
+    ti 0.15 / 0.25 wind (docs/learning.md, "Capturing the gusts: stage S4")."""
+    assert load_theta(shipped_theta_path())[1]["stage"] == "S4"
+    classes = wind_classes()
+    ratios = {}
+    for name, winds in classes.items():
+        ratios[name] = []
+        for wind in winds:
+            sc = Scenario(wind, 600.0, NOISY, seed=1)
+            ratios[name].append(sc.run("rlmcmc").metrics["energy_elec_J"]
+                                / sc.run("kw2").metrics["energy_elec_J"])
+    assert np.mean(ratios["kaimal ti 0.35"]) >= 1.005
+    assert min(min(r) for name, r in ratios.items() if name != "kaimal ti 0.35") >= 0.995
