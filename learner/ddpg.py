@@ -43,6 +43,7 @@ from tqdm import tqdm
 from controller.actor import ACTOR_POLICY, OBS_OFFSET, OBS_SCALE, layers_policy
 from learner.gym_env import ENV_ID, VAWTEnv
 from learner.simulator import Scenario
+from plant_emulator.plant import NumericalFailure
 
 warnings.filterwarnings("ignore", module="stable_baselines3")  # noqa: E402 (its import chatter)
 from stable_baselines3 import DDPG  # noqa: E402
@@ -189,9 +190,19 @@ def actor_layers(model: DDPG) -> list[tuple[np.ndarray, np.ndarray]]:
             for m in mu if isinstance(m, torch.nn.Linear)]
 
 
+def _efficiency(policy, wind: str, seconds: float) -> float:
+    """efficiency_elec of one validation run; a run the simulator refuses as a numerical
+    failure (its energy balance does not close, e.g. an actor chattering at 10 ms in a falling
+    wind) counts as 0, so a bad checkpoint loses the selection instead of ending the campaign."""
+    try:
+        return Scenario(wind, seconds, seed=VALIDATION_NOISE_SEED).run(policy).metrics[
+            "efficiency_elec"]
+    except NumericalFailure:
+        return 0.0
+
+
 def _efficiencies(policy, winds, seconds: float) -> list[float]:
-    return [Scenario(w, seconds, seed=VALIDATION_NOISE_SEED).run(policy).metrics[
-        "efficiency_elec"] for w in winds]
+    return [_efficiency(policy, w, seconds) for w in winds]
 
 
 def validation_score(layers, cut_in_rad_s: float = 0.0, scale: np.ndarray = OBS_SCALE,

@@ -272,3 +272,22 @@ def test_the_shipped_actor_beats_mppt1_on_every_dryden_seed():
                - run_case(Case(f"dryden:seed={s}", 600.0, "mppt1", 1))["efficiency_elec"]
                for s in range(1, 11)}
     assert min(margins.values()) > 0.0, margins
+
+
+def test_a_validation_run_the_simulator_refuses_scores_zero(monkeypatch):
+    """A checkpoint whose validation run fails the energy-balance check (a campaign ended on
+    one at episode 230) loses the selection instead of ending the training."""
+    from learner import ddpg
+    from plant_emulator.plant import NumericalFailure
+
+    class Failing(ddpg.Scenario):
+        def run(self, controller, record=False):
+            if controller != "mppt1":
+                raise NumericalFailure("numerical failure: the energy balance misses")
+            return super().run(controller, record)
+
+    monkeypatch.setattr(ddpg, "Scenario", Failing)
+    layers = [(np.zeros((4, 6)), np.zeros(4)), (np.zeros((1, 4)), np.zeros(1))]
+    score, effs = ddpg.validation_score(layers, 5.0, winds=("dryden:seed=1500",), seconds=10.0)
+    mppt1 = run_case(Case("dryden:seed=1500", 10.0, "mppt1", 101))["efficiency_elec"]
+    assert effs == [0.0] and score == -mppt1 < 0.0
