@@ -152,7 +152,6 @@ def law_figure(theta: np.ndarray, law: tuple, path: Path | None = None,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-
     u_grid, omega_grid, table, weights = law
     pol = rbf_policy(theta, name="rbf-rich")
     fig, ax = plt.subplots(figsize=(9, 4.8))

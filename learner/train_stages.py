@@ -30,7 +30,6 @@ from plant_emulator.params import PlantParams
 STAGE_DEFAULTS = {1: ("paper", "paper", 400, 1.0), 2: ("paper", "paper", 400, 1.0),
                   3: ("paper", "paper", 300, 0.5), 4: ("rich", "energy", 300, 0.5)}
 IMITATION_FILES = ("imitation_S4.json", "imitation_S4.png")
-STAGE4_POLICY = "stage 4 trains the rich RBF: --policy rich (its default)"
 
 
 @dataclass(frozen=True)
@@ -111,7 +110,7 @@ def train_stages(plan: TrainPlan) -> Iterator[StageDone]:
         extra = {}
         if stage == 4 and (theta is None or stage != plan.stages[0]):
             if policy != "rich":
-                raise SpecError(STAGE4_POLICY)
+                raise SpecError("stage 4 trains the rich RBF: --policy rich (its default)")
             cfg = StageConfig(stage, winds=plan.winds, duration_s=plan.duration_s)
             theta = imitation_start(out, *cfg.training_winds(), plan.noise)
             extra = {"init": f"the MPC's law fitted by the rich RBF ({IMITATION_FILES[0]})"}

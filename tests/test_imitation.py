@@ -71,6 +71,7 @@ def test_stage4_refuses_the_paper_policy(tmp_path, capsys):
                  "--out", str(tmp_path / "t"), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "rich" in err[0], err
+    assert not (tmp_path / "t").exists()
 
 
 def test_the_shipped_rlmcmc_takes_the_gusts_on_held_out_winds():

@@ -21,8 +21,7 @@ from bench.commands.engines import add_engine_args, engine_from_args
 
 REPORT_FILES = ("report.md", "results.json", "onset_step10.png", "dryden_seed1.png",
                 "ten_seeds_energy_error.png")
-STAGES = ("S1", "S2", "S3", "S4")
-TAKEN = ("S0", *STAGES, "rlmcmc", "kw2", "mppt1", "mppt2", "oracle", "ddpg")
+NAMES = ("S0", "rlmcmc", "kw2", "mppt1", "mppt2", "oracle", "ddpg")  # --extra may not take
 
 
 def add_subparser(subparsers) -> None:
@@ -52,14 +51,14 @@ def run(args) -> int:
     from controller.thetas import DATA_DIR, load_theta
     from dbc.errors import SpecError
     from learner.engine import using
-    from learner.report import gusts_table, reproduce
+    from learner.report import STAGES, gusts_table, reproduce
 
     extra = {}
     for item in args.extra:
         name, sep, path = item.partition("=")
         if not sep or not name or not path:
             raise SpecError(f"--extra '{item}': expected NAME=THETA.json")
-        if name in TAKEN:
+        if name in NAMES or name in STAGES:
             raise SpecError(f"--extra name '{name}' is taken")
         if name in extra:
             raise SpecError(f"--extra name '{name}' given twice")

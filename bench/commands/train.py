@@ -207,16 +207,13 @@ def run_rlmcmc(args) -> int:
     from pathlib import Path
 
     from controller.thetas import DATA_DIR, load_theta
-    from dbc.errors import SpecError
     from learner.engine import using
     from learner.train import check_mh_settings
-    from learner.train_stages import IMITATION_FILES, STAGE4_POLICY, TrainPlan, train_stages
+    from learner.train_stages import IMITATION_FILES, TrainPlan, train_stages
 
     check_mh_settings(args.iterations, args.chains, args.step, args.q)
     out = Path(args.out)
     stages = STAGES_ALL if args.stage == "all" else (int(args.stage),)
-    if 4 in stages and args.policy == "paper":
-        raise SpecError(STAGE4_POLICY)
     if args.init:
         load_theta(args.init)
     check_rollouts(stages, args)
