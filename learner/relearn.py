@@ -82,7 +82,7 @@ from learner.train import (
     check_training_winds,
     select_chain,
 )
-from learner.twin import Twin
+from learner.twin import PINNED_SE, Twin
 from plant_emulator.params import PlantParams
 
 GUARD_SEEDS = (201, 202, 203)
@@ -197,7 +197,8 @@ def _windows_of(cfg: RelearnConfig
     return runs, cut, windows, warnings
 
 
-def _per_window(target: RolloutTarget, theta: np.ndarray, seeds: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+def _per_window(target: RolloutTarget, theta: np.ndarray, seeds: tuple[int, ...]
+                ) -> tuple[np.ndarray, np.ndarray]:
     """(log J, E_elec + KE_end - KE_start [J]) of each window, means over the noise seeds."""
     n = len(target.scenarios)
     log_j, energy = [], []
@@ -208,7 +209,8 @@ def _per_window(target: RolloutTarget, theta: np.ndarray, seeds: tuple[int, ...]
     return np.mean(log_j, axis=0), np.mean(energy, axis=0)
 
 
-def _guard(target: RolloutTarget, theta0: np.ndarray, candidate: np.ndarray) -> tuple[dict, list[dict]]:
+def _guard(target: RolloutTarget, theta0: np.ndarray, candidate: np.ndarray
+           ) -> tuple[dict, list[dict]]:
     """Score input and candidate on every window with GUARD_SEEDS: (the guard's verdict, the
     per-window log J and energy of both)."""
     before_j, before_e = _per_window(target, theta0, GUARD_SEEDS)
@@ -248,6 +250,8 @@ def relearn(cfg: RelearnConfig) -> dict:
         twin = identify(runs, [w for c in cut for w in c.windows], smoothing=cfg.smoothing,
                         seed=cfg.seed, command=cfg.command)
     twin_wall = time.perf_counter() - t_twin
+    if cfg.twin == "identify":
+        warnings.extend(_unpinned(twin))
     if twin is None:
         plant = PlantParams.from_knobs(cfg.plant, noise=cfg.noise)
     else:
@@ -332,6 +336,15 @@ def relearn(cfg: RelearnConfig) -> dict:
         write_atomic(cfg.twin_out, twin.to_json().encode())
     write_atomic(Path(cfg.out), (json.dumps(theta_doc, indent=1) + "\n").encode())
     return report
+
+
+def _unpinned(twin: Twin) -> list[str]:
+    """One warning per knob the logs do not pin to PINNED_SE, with the log that would."""
+    fitted_min = twin.fit["fitted_s"] / 60.0
+    return [f"twin: {k} has SE {twin.se[k]:.1%} from {fitted_min:.0f} min of fitted log, above "
+            f"{PINNED_SE:.0%}; a log of at most {need / 3600.0:.1f} h would pin it "
+            "(docs/learning.md \"The nominal rotor's friction\")"
+            for k, need in twin.log_needed().items()]
 
 
 def _twin_record(cfg: RelearnConfig, twin: Twin | None, wall_s: float) -> dict:

@@ -27,6 +27,7 @@ from plant_emulator.params import PlantParams
 
 KNOBS = TWIN_KNOBS       # the fitted knobs, in this order
 INTERVAL_SE = 3.0      # Twin.interval: value +- this many standard errors
+PINNED_SE = 0.01       # a knob is pinned by its log when its SE is at most this (1 % of nominal)
 
 
 def library_version() -> str:
@@ -68,6 +69,17 @@ class Twin:
     def interval(self, knob: str, k_se: float = INTERVAL_SE) -> tuple[float, float]:
         """value -/+ k_se standard errors of ``knob``."""
         return (self.knobs[knob] - k_se * self.se[knob], self.knobs[knob] + k_se * self.se[knob])
+
+    def log_needed(self, target_se: float = PINNED_SE) -> dict[str, float]:
+        """Per knob whose SE is above target_se: the fitted log [s] that would bring its SE to
+        target_se, fitted_s (se / target_se)^2 (an SE falls as 1 / sqrt(the log's length);
+        docs/learning.md "The nominal rotor's friction" measures it). Empty for a twin whose fit
+        record does not say how much log it fitted."""
+        fitted = finite_number(self.fit.get("fitted_s"))
+        if fitted is None or fitted <= 0:
+            return {}
+        return {k: fitted * (self.se[k] / target_se) ** 2 for k in KNOBS
+                if self.se[k] > target_se}
 
     def comparison(self, k_se: float = INTERVAL_SE) -> dict | None:
         """Per knob: truth, identified, SE, relative error and whether +-k_se SE holds the truth

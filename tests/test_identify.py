@@ -93,6 +93,31 @@ def test_nominal_rotor_is_identified_within_two_percent(nominal):
         assert twin.comparison()[k]["in_interval"]
 
 
+@pytest.mark.slow
+def test_friction_of_the_nominal_rotor_is_pinned_by_two_hours_of_log_not_by_thirty_minutes():
+    """The campaign's nominal log (dryden:seed=1003, noise seed 0): from its first 30 min,
+    friction's SE is above 2 % (the anemometer noise in the reconstructed wind; docs/learning.md
+    "The nominal rotor's friction") and the twin says which log would pin it; the same wind
+    continued to 2 h pins friction within 2 % of nominal, its interval holding nominal."""
+    short = identify([offline_run("", 1800.0, wind="dryden:seed=1003", seed=0)], seed=1)
+    long = identify([offline_run("", 7200.0, wind="dryden:seed=1003", seed=0)], seed=1)
+    assert short.se["friction"] > 0.02 and set(short.log_needed()) == {"friction"}
+    assert short.log_needed()["friction"] > 7200.0
+    assert long.se["friction"] < 0.011 and long.se["friction"] < short.se["friction"] / 2
+    for k in KNOBS:
+        assert abs(long.knobs[k] - 1.0) < 0.02, (k, long.knobs[k])
+        assert long.comparison()[k]["in_interval"], (k, long.comparison()[k])
+
+
+def test_log_needed_names_the_knobs_above_the_pinned_se_with_the_log_that_would_pin_them():
+    se = {"inertia": 0.004, "friction": 0.03, "cp_amp": 0.002, "tsr_scale": 0.02}
+    twin = Twin({k: 1.0 for k in KNOBS}, se, 0.05, 12, fit={"fitted_s": 1800.0})
+    assert twin.log_needed() == {"friction": pytest.approx(1800.0 * 9),
+                                 "tsr_scale": pytest.approx(1800.0 * 4)}
+    assert twin.log_needed(0.05) == {}
+    assert Twin({k: 1.0 for k in KNOBS}, se, 0.05, 12).log_needed() == {}   # no fit record
+
+
 def test_the_fit_never_reads_the_logged_knobs(nominal):
     run, twin = nominal
     run.metadata = dict(run.metadata, plant=AGED)             # a log that claims aged knobs

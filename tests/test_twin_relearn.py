@@ -104,6 +104,21 @@ def test_identified_twin_is_saved_beside_the_theta_and_named_by_it(identified):
     assert rivals["kw2_twin"]["gain_K"] < rivals["kw2"]["gain_K"]
 
 
+def test_knobs_the_log_does_not_pin_are_warned_with_the_log_that_would(identified):
+    """40 s of log pin friction to nowhere near 1 %: the report warns, per knob above it, with its
+    SE and the log length fitted_s (SE / 1 %)^2 that would pin it."""
+    out, _, report = identified
+    twin = Twin.load(out.with_name("new.twin.json"))
+    need = twin.log_needed()
+    assert "friction" in need
+    fitted = twin.fit["fitted_s"]
+    assert need["friction"] == pytest.approx(fitted * (twin.se["friction"] / 0.01) ** 2)
+    lines = [w for w in report["warnings"] if w.startswith("twin: ")]
+    assert [w.split()[1] for w in lines] == list(need)
+    for k, line in zip(need, lines):
+        assert f"SE {twin.se[k]:.1%}" in line and f"at most {need[k] / 3600:.1f} h" in line
+
+
 def test_a_saved_twin_is_reused_without_identifying(identified, aged_log, tmp_path,
                                                      monkeypatch):
     out, theta, report = identified
