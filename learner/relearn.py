@@ -341,7 +341,7 @@ def relearn(cfg: RelearnConfig) -> dict:
 def _unpinned(twin: Twin) -> list[str]:
     """One warning per knob the logs do not pin to PINNED_SE, with the log that would."""
     fitted_min = twin.fit["fitted_s"] / 60.0
-    return [f"twin: {k} has SE {twin.se[k]:.1%} from {fitted_min:.0f} min of fitted log, above "
+    return [f"twin: {k} has SE {twin.se[k]:.2%} from {fitted_min:.0f} min of fitted log, above "
             f"{PINNED_SE:.0%}; a log of at most {need / 3600.0:.1f} h would pin it "
             "(docs/learning.md \"The nominal rotor's friction\")"
             for k, need in twin.log_needed().items()]

@@ -116,7 +116,7 @@ def test_knobs_the_log_does_not_pin_are_warned_with_the_log_that_would(identifie
     lines = [w for w in report["warnings"] if w.startswith("twin: ")]
     assert [w.split()[1] for w in lines] == list(need)
     for k, line in zip(need, lines):
-        assert f"SE {twin.se[k]:.1%}" in line and f"at most {need[k] / 3600:.1f} h" in line
+        assert f"SE {twin.se[k]:.2%}" in line and f"at most {need[k] / 3600:.1f} h" in line
 
 
 def test_a_saved_twin_is_reused_without_identifying(identified, aged_log, tmp_path,
