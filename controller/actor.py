@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.actor_kernel import soft_start_end
 from controller.kernels import KIND_ACTOR
 from controller.policies import RBF_RANGES, Policy
 from controller.thetas import DATA_DIR, THETA_VERSION_MAX, _kind, read_json_document
@@ -128,7 +129,7 @@ def load_actor(path: str | Path) -> tuple[list[tuple[np.ndarray, np.ndarray]], d
 def actor_guard(doc: dict) -> tuple[float, float]:
     """(cut_in_rad_s, cut_full_rad_s) of a checked actor document (:func:`load_actor`)."""
     cut_in = float(doc.get("cut_in_rad_s", 0.0))
-    return cut_in, float(doc.get("cut_full_rad_s", cut_in))
+    return cut_in, soft_start_end(cut_in, doc.get("cut_full_rad_s"))
 
 
 def actor_prm(layers: list[tuple[np.ndarray, np.ndarray]], offset: np.ndarray,
@@ -137,7 +138,7 @@ def actor_prm(layers: list[tuple[np.ndarray, np.ndarray]], offset: np.ndarray,
     """The kernel's parameter array (controller/actor_kernel.py layout); ``cut_full_rad_s``
     None: ``cut_in_rad_s`` (the plain step)."""
     sizes = [N_OBS] + [w.shape[0] for w, _ in layers]
-    cut_full = cut_in_rad_s if cut_full_rad_s is None else cut_full_rad_s
+    cut_full = soft_start_end(cut_in_rad_s, cut_full_rad_s)
     parts = [np.array([i_max_a, cut_in_rad_s, cut_full, len(layers), *sizes], dtype=float),
              offset, scale]
     for w, b in layers:

@@ -61,6 +61,13 @@ def actor_output(prm: np.ndarray, est: np.ndarray) -> float:
     return math.tanh(h[0])
 
 
+def soft_start_end(cut_in_rad_s: float, cut_full_rad_s: float | None) -> float:
+    """Where the guard's soft start ends [rad/s]: ``cut_full_rad_s``, or cut_in when it is None
+    (no ramp: the plain step). The one place that default lives (actor files, the kernel's
+    parameters and the gym env all take it from here)."""
+    return float(cut_in_rad_s if cut_full_rad_s is None else cut_full_rad_s)
+
+
 @njit(cache=True)
 def guard_gain(omega: float, cut_in: float, cut_full: float) -> float:
     """The cut-in guard g(omega) of the module docstring: 0, a ramp, 1."""

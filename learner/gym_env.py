@@ -44,7 +44,7 @@ from gymnasium import spaces
 from numba import njit
 
 from controller.actor import DROP_ECHO, OBS_OFFSET, OBS_SCALE
-from controller.actor_kernel import guard_gain
+from controller.actor_kernel import guard_gain, soft_start_end
 from controller.estimator import estimator_step
 from dbc.errors import SpecError
 from learner.simulator import Scenario
@@ -156,7 +156,7 @@ class VAWTEnv(gym.Env):
         self.count_ke = bool(count_ke)
         self.omega0_range = omega0_range
         self.cut_in = float(cut_in_rad_s)
-        self.cut_full = self.cut_in if cut_full_rad_s is None else float(cut_full_rad_s)
+        self.cut_full = soft_start_end(self.cut_in, cut_full_rad_s)
         if not self.cut_full >= self.cut_in:
             raise SpecError(f"cut_full_rad_s {self.cut_full:g} is below cut_in_rad_s "
                             f"{self.cut_in:g}")
