@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import selectors
 import subprocess
 import threading
 import time
@@ -43,7 +44,6 @@ from controller.thetas import DATA_DIR, load_theta, shipped_theta_path
 from dbc.auth import controller_auth, load_key, next_freshness
 from dbc.bus import BusConfig
 from dbc.codec import Decoder, Encoder
-from dbc.paramblock import param_block_frames
 from dbc.database import (
     H_HOLDING,
     H_MEAS_STALE,
@@ -53,6 +53,7 @@ from dbc.database import (
     TIMING_MODES,
     signal_range,
 )
+from dbc.paramblock import param_block_frames
 from plant_emulator.params import PlantParams
 
 TICKS = 40                  # lockstep ticks of the fault runs
@@ -447,6 +448,9 @@ class PythonController(ControllerUnderTest):
         self._thread.join(10.0)
 
 
+READY_TIMEOUT_S = 10.0   # CController.start: the C node's READY line
+
+
 class CController(ControllerUnderTest):
     """The C controller node (controller/c/) running ``c:<spec>`` (kw2, rlmcmc, rbf:FILE), as
     its own process on SocketCAN."""
@@ -459,8 +463,16 @@ class CController(ControllerUnderTest):
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> None:
+        """Start the node and wait up to READY_TIMEOUT_S for its READY line (a node that hangs
+        before it is killed and fails the test instead of hanging the suite)."""
         self.proc = subprocess.Popen(self.argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=subprocess.DEVNULL, text=True)
+        with selectors.DefaultSelector() as sel:
+            sel.register(self.proc.stdout, selectors.EVENT_READ)
+            if not sel.select(READY_TIMEOUT_S):
+                self.proc.kill()
+                self.proc.wait(10.0)
+                raise AssertionError(f"the C node said nothing in {READY_TIMEOUT_S:g} s")
         line = self.proc.stdout.readline()
         assert line.strip() == "READY", f"the C node said {line!r}"
 
