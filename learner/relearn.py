@@ -339,12 +339,22 @@ def relearn(cfg: RelearnConfig) -> dict:
 
 
 def _unpinned(twin: Twin) -> list[str]:
-    """One warning per knob the logs do not pin to PINNED_SE, with the log that would."""
-    fitted_min = twin.fit["fitted_s"] / 60.0
-    return [f"twin: {k} has SE {twin.se[k]:.2%} from {fitted_min:.0f} min of fitted log, above "
-            f"{PINNED_SE:.0%}; a log of at most {need / 3600.0:.1f} h would pin it "
-            "(docs/learning.md \"The nominal rotor's friction\")"
-            for k, need in twin.log_needed().items()]
+    """One warning naming the knobs the logs do not pin to PINNED_SE, each with the log that
+    would (none when every knob is pinned)."""
+    need = twin.log_needed()
+    if not need:
+        return []
+    knobs = "; ".join(f"{k} SE {twin.se[k]:.2%} (a log of at most {_duration(s)} would pin it)"
+                      for k, s in need.items())
+    return [f"twin: above {PINNED_SE:.0%} SE from {_duration(twin.fit['fitted_s'])} of fitted "
+            f"log: {knobs} (docs/learning.md \"The nominal rotor's friction\")"]
+
+
+def _duration(seconds: float) -> str:
+    """A log length for people: minutes up to 90, hours beyond."""
+    if seconds < 5400.0:
+        return f"{max(seconds / 60.0, 1.0):.0f} min"
+    return f"{seconds / 3600.0:.1f} h"
 
 
 def _twin_record(cfg: RelearnConfig, twin: Twin | None, wall_s: float) -> dict:

@@ -105,7 +105,7 @@ def test_identified_twin_is_saved_beside_the_theta_and_named_by_it(identified):
 
 
 def test_knobs_the_log_does_not_pin_are_warned_with_the_log_that_would(identified):
-    """40 s of log pin friction to nowhere near 1 %: the report warns, per knob above it, with its
+    """40 s of log pin friction to nowhere near 1 %: one warning names each knob above it with its
     SE and the log length fitted_s (SE / 1 %)^2 that would pin it."""
     out, _, report = identified
     twin = Twin.load(out.with_name("new.twin.json"))
@@ -114,9 +114,11 @@ def test_knobs_the_log_does_not_pin_are_warned_with_the_log_that_would(identifie
     fitted = twin.fit["fitted_s"]
     assert need["friction"] == pytest.approx(fitted * (twin.se["friction"] / 0.01) ** 2)
     lines = [w for w in report["warnings"] if w.startswith("twin: ")]
-    assert [w.split()[1] for w in lines] == list(need)
-    for k, line in zip(need, lines):
-        assert f"SE {twin.se[k]:.2%}" in line and f"at most {need[k] / 3600:.1f} h" in line
+    assert len(lines) == 1 and "above 1% SE from 1 min of fitted log" in lines[0]
+    for k, seconds in need.items():
+        length = f"{seconds / 3600:.1f} h" if seconds >= 5400 else f"{max(seconds / 60, 1):.0f} min"
+        assert f"{k} SE {twin.se[k]:.2%} (a log of at most {length} would pin it)" in lines[0]
+    assert lines[0].count(" SE ") == len(need) + 1      # and "above 1% SE from"
 
 
 def test_a_saved_twin_is_reused_without_identifying(identified, aged_log, tmp_path,
