@@ -63,8 +63,9 @@ def actor_output(prm: np.ndarray, est: np.ndarray) -> float:
 
 def soft_start_end(cut_in_rad_s: float, cut_full_rad_s: float | None) -> float:
     """Where the guard's soft start ends [rad/s]: ``cut_full_rad_s``, or cut_in when it is None
-    (no ramp: the plain step). The one place that default lives (actor files, the kernel's
-    parameters and the gym env all take it from here)."""
+    (no ramp: the plain step). The kernel's parameters (controller.actor.actor_prm), an actor
+    file's guard (actor_guard) and the gym env take that default from here; load_actor checks
+    a file's value against the same default."""
     return float(cut_in_rad_s if cut_full_rad_s is None else cut_full_rad_s)
 
 

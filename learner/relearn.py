@@ -249,9 +249,8 @@ def relearn(cfg: RelearnConfig) -> dict:
     if cfg.twin == "identify":
         twin = identify(runs, [w for c in cut for w in c.windows], smoothing=cfg.smoothing,
                         seed=cfg.seed, command=cfg.command)
-    twin_wall = time.perf_counter() - t_twin
-    if cfg.twin == "identify":
         warnings.extend(_unpinned(twin))
+    twin_wall = time.perf_counter() - t_twin
     if twin is None:
         plant = PlantParams.from_knobs(cfg.plant, noise=cfg.noise)
     else:
@@ -339,12 +338,12 @@ def relearn(cfg: RelearnConfig) -> dict:
 
 
 def _unpinned(twin: Twin) -> list[str]:
-    """One warning naming the knobs the logs do not pin to PINNED_SE, each with the log that
-    would (none when every knob is pinned)."""
+    """One warning naming the knobs the logs do not pin to PINNED_SE, each with about the
+    fitted log that would (SE ~ 1 / sqrt(length); none when every knob is pinned)."""
     need = twin.log_needed()
     if not need:
         return []
-    knobs = "; ".join(f"{k} SE {twin.se[k]:.2%} (a log of at most {_duration(s)} would pin it)"
+    knobs = "; ".join(f"{k} SE {twin.se[k]:.2%} (about {_duration(s)} of log would pin it)"
                       for k, s in need.items())
     return [f"twin: above {PINNED_SE:.0%} SE from {_duration(twin.fit['fitted_s'])} of fitted "
             f"log: {knobs} (docs/learning.md \"The nominal rotor's friction\")"]

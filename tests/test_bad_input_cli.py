@@ -350,7 +350,7 @@ def test_relearn_on_a_log_cut_short_says_so_on_the_console(cut_log, tmp_path, ca
                             str(tmp_path / "new.json"), "--window", "10", "--iterations", "50",
                             "--chains", "1", "--no-progress", "--max-windows", "1"], capsys)
     assert status == 0, err
-    lines = err.splitlines()
+    lines = [line for line in err.splitlines() if line.startswith("bench relearn:")]
     assert "cut short" in lines[0] and str(cut_log) in lines[0], err
     # the other line: the twin that 42 s of log cannot pin (learner.relearn._unpinned)
     assert len(lines) == 2 and lines[1].startswith("bench relearn: warning: twin: above 1% SE"), err

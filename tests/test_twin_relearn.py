@@ -21,7 +21,7 @@ from controller.specs import parse_controller
 from controller.twin import TWIN_FORMAT, TWIN_KNOBS, TWIN_VERSION
 from learner import relearn as relearn_module
 from learner.logwindows import cut_windows, group_logs, read_run
-from learner.relearn import GUARD_SEEDS
+from learner.relearn import GUARD_SEEDS, _duration
 from learner.reward import RewardSettings, RolloutTarget
 from learner.simulator import Scenario
 from learner.twin import Twin
@@ -116,8 +116,10 @@ def test_knobs_the_log_does_not_pin_are_warned_with_the_log_that_would(identifie
     lines = [w for w in report["warnings"] if w.startswith("twin: ")]
     assert len(lines) == 1 and "above 1% SE from 1 min of fitted log" in lines[0]
     for k, seconds in need.items():
-        length = f"{seconds / 3600:.1f} h" if seconds >= 5400 else f"{max(seconds / 60, 1):.0f} min"
-        assert f"{k} SE {twin.se[k]:.2%} (a log of at most {length} would pin it)" in lines[0]
+        assert f"{k} SE {twin.se[k]:.2%} (about {_duration(seconds)} of log would pin it)" \
+            in lines[0]
+    assert _duration(42.0) == "1 min" and _duration(5399.0) == "90 min"
+    assert _duration(16504.0) == "4.6 h"
     assert lines[0].count(" SE ") == len(need) + 1      # and "above 1% SE from"
 
 
