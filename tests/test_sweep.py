@@ -69,15 +69,35 @@ def test_sweep_same_table_on_both_engines_and_resumes(grid, tmp_path, cli, ray_e
     assert status == 2 and "holds a sweep of another grid" in err and len(err.splitlines()) == 1
 
 
+def _parent(pid: int) -> int:
+    """The parent of process ``pid`` (0 when it is gone): field 4 of /proc/PID/stat, read after
+    the command name's closing parenthesis (a name may hold spaces)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return 0
+    return int(stat[stat.rindex(")") + 2:].split()[1])
+
+
+def _descends_from(pid: int, root: int) -> bool:
+    while pid > 1:
+        pid = _parent(pid)
+        if pid == root:
+            return True
+    return False
+
+
 def _kill_one_busy_worker(stop: threading.Event, killed: list[int]) -> None:
-    """SIGKILL the first Ray worker seen running a job (its process title is ray::_job)."""
+    """SIGKILL the first Ray worker seen running a job (its process title is ray::_job) among
+    this process's descendants (the embedded Ray's workers), never another user's Ray."""
+    me = os.getpid()
     while not stop.is_set() and not killed:
-        for pid in os.listdir("/proc"):
+        for pid in filter(str.isdigit, os.listdir("/proc")):
             try:
                 title = Path(f"/proc/{pid}/cmdline").read_bytes()
             except OSError:
                 continue
-            if pid.isdigit() and title.startswith(b"ray::_job"):
+            if title.startswith(b"ray::_job") and _descends_from(int(pid), me):
                 os.kill(int(pid), signal.SIGKILL)
                 killed.append(int(pid))
                 return
