@@ -1,15 +1,18 @@
 """`bench soak`: a long lockstep run on the bus that looks for leaks and lost or doubled commands.
 
-:func:`soak` (here) runs one :func:`bench.orchestration.runner.run_bench` over ``hours`` of simulated
-time, with the plant's tick hook feeding a progress bar and a resource sampler, compares its
-energy with the offline simulator, and returns the ``--json`` object of docs/cli.md
-(bench/soak_report.py writes the files). Decisions, where docs/cli.md leaves them open:
+:func:`soak` (here) runs one :func:`bench.orchestration.runner.run_bench` over ``hours`` of
+simulated time, with the plant's tick hook feeding a progress bar and a resource sampler,
+compares its energy with the offline simulator, and returns the ``--json`` object of
+docs/cli.md (bench/soak_report.py writes the files). Decisions, where docs/cli.md leaves them open:
 
 Run
     Lockstep only (realtime would measure the wall clock, not leaks). Defaults: wind
     ``dryden:seed=1`` (the paper's realistic wind) generated for the whole run, controller
     ``rlmcmc``, sensor noise on, noise seed 1, the bus of dbc/bus.py (``virtual`` with thread
-    nodes here; SocketCAN or a real adapter with node processes). ``wall_s`` is the bus run's wall
+    nodes here; SocketCAN or a real adapter with node processes). A C node spec (``c:kw2``,
+    ``c:rlmcmc``, ``c:rbf:FILE``, docs/c-controller.md) runs on SocketCAN with node processes
+    only (on thread nodes: its one-line refusal); its offline reference is the Python policy it
+    runs (:func:`offline_controller`). ``wall_s`` is the bus run's wall
     time [s], ``wall_total_s`` the whole command's. The offline reference (``Scenario.run``, no
     faults) runs first, on the same Scenario the thread nodes then use: the wind is sampled once
     and one copy of it is alive (node processes each sample their own).
@@ -17,16 +20,16 @@ Run
 Resources
     Sampled in simulated time by the tick hook, every ``min(60 s, run / 100)`` simulated and at the
     last tick: per node process, VmRSS of /proc/PID/status [MiB, reported as ``_mb``] and the
-    entries of /proc/PID/fd. With thread nodes every node is this one process (node ``bench``).
-    With processes: this process (``supervisor``: fault injector, tick watcher) and each child
-    ``python -m bench.orchestration.child --node ROLE`` (the recorder's:
-    ``python -m bench.orchestration.recorder_child --node recorder``), as ``ROLE:PID``; a
-    restarted controller is a new series. Growth = last sample - baseline sample, per node alive
-    at both; ``rss_growth_mb`` and ``fd_growth`` are the largest over nodes. Baseline: the first
-    sample at or after ``min(1 h, max(10 % of the run, run - 1 h))``, i.e. hour 1 for runs of 2 h
-    or more (docs/cli.md), the last hour for runs of 1.1 to 2 h, and after the first 10 %
-    (warm-up) for shorter runs; ``rss_growth_mb_per_h`` scales the growth to one hour for
-    comparing short and long runs.
+    entries of /proc/PID/fd. With thread nodes every node is this one process (node ``bench``). With
+    processes: this process (``supervisor``: fault injector, tick watcher) and each child ``python
+    -m bench.orchestration.child --node ROLE`` (the recorder's: ``python -m
+    bench.orchestration.recorder_child --node recorder``), as ``ROLE:PID``, and the C node (its
+    built program, ``controller:PID``); a restarted controller is a new series. Growth = last sample
+    - baseline sample, per node alive at both; ``rss_growth_mb`` and ``fd_growth`` are the largest
+    over nodes. Baseline: the first sample at or after ``min(1 h, max(10 % of the run, run - 1
+    h))``, i.e. hour 1 for runs of 2 h or more (docs/cli.md), the last hour for runs of 1.1 to 2 h,
+    and after the first 10 % (warm-up) for shorter runs; ``rss_growth_mb_per_h`` scales the growth
+    to one hour for comparing short and long runs.
 
 Commands (lockstep: every tick is stepped once, by the command answering it or by a timeout)
     ``commands_lost``: timed-out ticks while a controller was alive, i.e. every tick of the
@@ -43,25 +46,26 @@ Commands (lockstep: every tick is stepped once, by the command answering it or b
     controller process cannot).
 
 Faults (``--faults``)
-    ``none``; ``standard``: the run is cut into equal cycles of 5 to 10 simulated minutes (one
-    cycle if it is shorter) and every cycle injects, at fixed fractions of it, CRC-corrupted commands, 7-byte
-    commands, unknown IDs, out-of-range commands, replayed commands, corrupted measurements, a
-    burst of 20 foreign commands with valid CRCs (flood), a theta block with a wrong CRC-32, then
+    ``none``; ``standard``: the run is cut into equal cycles of 5 to 10 simulated minutes (one cycle
+    if it is shorter) and every cycle injects, at fixed fractions of it, CRC-corrupted commands,
+    7-byte commands, unknown IDs, out-of-range commands, replayed commands, corrupted measurements,
+    a burst of 20 foreign commands with valid CRCs (flood), a theta block with a wrong CRC-32, then
     kills the controller and restarts it 1 s (simulated) later. ``faults_recovered``: kills after
-    which the plant entered its safe law and left it again on the restarted controller's
-    commands; injected frames counted as rejected by the node they target, under the reasons
-    they must fail with (replay and flood: bad_counter or stale_tick; on SocketCAN, unknown IDs
-    never pass the nodes' kernel receive filters and count as rejected); theta blocks rejected.
-    With node processes a SIGKILLed controller's counters die with it: its rejects are missing
-    from ``bad_frames_rejected`` and ``commands_sent`` is None.
+    which the plant entered its safe law and left it again on the restarted controller's commands;
+    injected frames counted as rejected by the node they target, under the reasons they must fail
+    with (replay and flood: bad_counter or stale_tick; on SocketCAN, unknown IDs never pass the
+    nodes' kernel receive filters and count as rejected); theta blocks rejected. With node processes
+    a SIGKILLed controller's counters die with it: its rejects are missing from
+    ``bad_frames_rejected`` and ``commands_sent`` is None.
 
 Bounds of ``--hours``
     Memory grows with the run by design: the wind is sampled at 1 ms for the whole run (28.8 MB
     per simulated hour, and its generation's temporaries, which the allocator keeps), plus the
     noise draws (11.5 MB/h); measured here, one scenario raises the peak RSS by about 190 MB per
     simulated hour. (The plant node kept one latency per tick, 12 MB/h of ``rss_growth_mb``,
-    until the soak found it; latencies are now a fixed-size histogram.) :data:`plant_emulator.params.RUN_MB_PER_SIM_HOUR` = 200 per scenario copy (one
-    with threads, three with processes); :func:`validate` refuses a run that does not fit in
+    until the soak found it; latencies are now a fixed-size histogram.)
+    :data:`plant_emulator.params.RUN_MB_PER_SIM_HOUR` = 200 per scenario copy (one with threads,
+    three with processes); :func:`validate` refuses a run that does not fit in
     80 % of MemAvailable (about 95 simulated hours on 24 GiB with threads). Wall time: about
     80 s per simulated hour on the virtual bus here (45x real time), plus about 6 s per fault
     cycle (a controller kill costs 10 lockstep timeouts and the safe law's short waits until the
@@ -78,7 +82,7 @@ from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from bench.soak_faults import command_accounting, fault_plan, fault_recovery
 from bench.soak_resources import TickMonitor, baseline_s, largest, resource_growth
-from controller.specs import C_PREFIX, parse_controller
+from controller.specs import C_PREFIX, c_inner_spec, parse_controller
 from dbc.errors import SpecError
 from plant_emulator.params import RUN_MB_PER_SIM_HOUR, PlantParams, check_memory
 from plant_emulator.wind import parse_wind
@@ -99,11 +103,20 @@ def validate(hours: float, wind: str, controller: str, plant: str, threads: bool
                  f"{RUN_MB_PER_SIM_HOUR:.0f} MB per simulated hour and scenario copy: the 1 ms "
                  "wind and its temporaries, noise draws")
     parse_wind(wind)
-    if controller.strip().startswith(C_PREFIX):
-        raise SpecError(f"controller '{controller}': bench soak does not run the C node yet "
-                        "(bench run does, on SocketCAN; docs/c-controller.md)")
-    parse_controller(controller)
+    if threads or not controller.strip().startswith(C_PREFIX):
+        parse_controller(controller)   # a C node spec on thread nodes: its one-line refusal
+    offline_controller(controller)
     PlantParams.from_knobs(plant)
+
+
+def offline_controller(controller: str) -> str:
+    """The spec the offline reference runs: the controller's own, or for the C node
+    (``c:kw2 | c:rlmcmc | c:rbf:FILE``, docs/c-controller.md) the Python policy it runs
+    (checked, theta files read)."""
+    if controller.strip().startswith(C_PREFIX):
+        c_inner_spec(controller)
+        return controller.strip()[len(C_PREFIX):]
+    return controller
 
 
 # ---- the soak ----------------------------------------------------------------------------------
@@ -124,7 +137,7 @@ def soak(hours: float, bus, wind: str = "dryden:seed=1", controller: str = "rlmc
     scenario = run_scenario(spec)
     n_ticks = scenario.n_ticks
     plan = fault_plan(faults, n_ticks, dt)
-    offline = scenario.run(controller).metrics
+    offline = scenario.run(offline_controller(controller)).metrics
     monitor = TickMonitor(n_ticks, dt, threads, progress)
     try:  # thread nodes reuse the scenario: the wind is sampled once
         result = run_bench(spec, bus, faults=plan, nodes=nodes, tick_hook=monitor,

@@ -8,6 +8,9 @@ import os
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
+
+from controller.c.build import CACHE as C_NODE_CACHE
 
 SAMPLE_EVERY_S = 60.0      # resource sample period [simulated s], at most (run / 100 if shorter)
 
@@ -31,7 +34,8 @@ def baseline_s(duration_s: float) -> float:
 
 
 def node_processes(threads: bool) -> list[tuple[str, int]]:
-    """(node name, pid) of every process that runs bench nodes."""
+    """(node name, pid) of every process that runs bench nodes: with processes, this one
+    (``supervisor``) and its children ``... --node ROLE`` and the C node (``controller``)."""
     me = os.getpid()
     if threads:
         return [("bench", me)]
@@ -50,7 +54,16 @@ def node_processes(threads: bool) -> list[tuple[str, int]]:
             continue  # gone meanwhile
         if "--node" in argv[:-1]:
             found.append((f"{argv[argv.index('--node') + 1]}:{entry.name}", int(entry.name)))
+        elif is_c_node(argv[0]):
+            found.append((f"controller:{entry.name}", int(entry.name)))
     return found
+
+
+def is_c_node(program: str) -> bool:
+    """True for the C controller node's program: controller.c.child replaces itself (execv)
+    with the build's ``.cache/cnode/<build>/node``, so its argv[0] is that path."""
+    path = Path(program)
+    return path.name == "node" and path.parent.parent == C_NODE_CACHE
 
 
 def read_resources(pid: int) -> tuple[float, int] | None:

@@ -15,7 +15,8 @@ from bench.orchestration.injector import make_tick_watcher
 from bench.orchestration.spec import FAULT_ACTIONS
 from bench.soak import soak
 from bench.soak_faults import command_accounting, fault_plan
-from bench.soak_resources import Sample, baseline_s, resource_growth
+from bench.soak_resources import Sample, baseline_s, is_c_node, resource_growth
+from controller.c.build import CACHE
 from dbc.bus import resolve_bus
 
 CLI_KEYS = ("sim_hours", "wall_s", "rss_growth_mb", "fd_growth", "commands_lost",
@@ -163,7 +164,8 @@ def test_tick_watcher_calls_the_hook_for_every_plant_status():
     (("--hours", "1", "--wind", "gale:3"), "wind"),
     (("--hours", "1", "--faults", "nasty"), "faults"),
     (("--hours", "1", "--controller", "nope"), "controller"),
-    (("--hours", "1", "--controller", "c:kw2"), "does not run the c node yet"),
+    (("--hours", "1", "--controller", "c:kw2"), "needs a kernel can bus"),   # thread nodes
+    (("--hours", "1", "--controller", "c:nope"), "unknown controller"),
 ])
 def test_cli_bad_input_is_one_line_exit_2(tmp_path, cli, args, needle):
     status, out, err = cli("soak", *args, "--out", str(tmp_path / "o"))
@@ -178,3 +180,11 @@ def test_cli_unwritable_out_is_one_line_exit_2(tmp_path):
     out = _bench("--hours", "0.001", "--out", str(tmp_path / "file" / "sub"))
     assert out.returncode == 2 and out.stdout == ""
     assert len(out.stderr.strip().splitlines()) == 1 and "--out" in out.stderr
+
+
+def test_the_c_node_process_is_told_by_its_program_path():
+    """After controller.c.child's execv the C node's argv[0] is the build's program; the
+    resource sampler names such a child ``controller:PID`` (bench/soak_resources.py)."""
+    assert is_c_node(str(CACHE / "0123abcd-x" / "node"))
+    assert not is_c_node(str(CACHE / "node")) and not is_c_node(sys.executable)
+    assert not is_c_node(str(CACHE / "0123abcd-x" / "harness"))

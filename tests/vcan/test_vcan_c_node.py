@@ -16,6 +16,9 @@ Two runs at once, one module fixture (the C node starts in milliseconds):
 * on vcan1 the same run whose C node process is killed with SIGKILL once the plant reports
   KILL_TICK: the plant's safe law must take over after 10 silent periods, as with the Python
   node.
+
+Then, on its own, `bench soak --controller c:kw2 --faults standard` on vcan0 for one fault cycle
+(SOAK_HOURS): the soak's fault plan kills and restarts the C node.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from pathlib import Path
 import pytest
 
 from bench import guest, vcan
+from bench.soak_resources import is_c_node
 from tests.vcan.conftest import raw_can_socket
 
 REPO = guest.REPO
@@ -62,8 +66,7 @@ def c_node_pid(parent: int) -> int | None:
             argv0 = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")[0].decode()
         except OSError:
             continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == parent and argv0.endswith("/node") \
-                and "cnode" in argv0:
+        if int(stat.rsplit(")", 1)[1].split()[1]) == parent and is_c_node(argv0):
             return int(entry)
     return None
 
@@ -223,3 +226,46 @@ def test_c_node_sigkill_plant_safe_law_takes_over(runs: dict, timing_note) -> No
     timing_note(f"C node SIGKILLed at plant tick {runs['killed_at_tick']}: last command answered "
                 f"tick {last}, safe law from tick {kill['first_safe_tick']}; bench run "
                 f"{runs['wall_s']['kill']:.0f} s")
+
+
+SOAK_HOURS = 0.02  # 72 simulated seconds: one fault cycle of bench/soak_faults.py
+
+
+@pytest.mark.c_node_bench_run
+def test_c_node_soak_with_standard_faults_recovers_and_is_sampled(tmp_path, timing_note) -> None:
+    """`bench soak --controller c:kw2 --faults standard` on vcan0 (node processes): the injected
+    frames are rejected, the C node is SIGKILLed and restarted and the plant's safe law hands
+    back to it, no command is applied twice, the only lost ticks are the flood's (the alive
+    counter it resynchronises, bench/soak.py), the offline reference is the Python kw2, and the
+    resource sampler follows the C node's processes (both, before and after the restart)."""
+    problem = guest.socketcan_problem("vcan0")
+    if problem is not None:
+        if os.environ.get(guest.GUEST_ENV) == "1":
+            pytest.fail(f"the bench vm guest must have vcan0, but: {problem}")
+        pytest.skip(f"needs SocketCAN: {problem}; in the qemu guest: bench vcan test -- -m "
+                    "'vcan or c_node_bench_run' -k c_node")
+    t0 = time.monotonic()
+    done = subprocess.run(
+        [sys.executable, "-m", "bench", "soak", "--hours", str(SOAK_HOURS), "--controller",
+         C_CONTROLLER, "--faults", "standard", "--interface", "socketcan", "--channel", "vcan0",
+         "--out", str(tmp_path / "soak"), "--json"],
+        cwd=REPO, stdin=subprocess.DEVNULL, capture_output=True, text=True,
+        timeout=RUN_TIMEOUT_S)
+    wall = time.monotonic() - t0
+    assert done.returncode == 0, done.stderr[-2000:]
+    res = json.loads(done.stdout)
+    assert res["controller"] == C_CONTROLLER and res["bus"]["nodes"] == "processes"
+    rec = res["faults_recovered"]
+    assert rec["controller_kills"] == rec["controller_kills_recovered"] == 1
+    assert rec["safe_law_entries"] == rec["safe_law_exits"] == 1
+    assert res["commands_double_applied"] == 0
+    assert res["commands_lost"] == res["commands"]["lost_after_floods"] <= 2
+    assert res["commands"]["controllers_started"] == 2
+    assert res["frames_rejected_by_reason"]["bad_crc"] >= 3  # the corrupted commands and more
+    controllers = [name for name in res["resources"] if name.startswith("controller:")]
+    assert len(controllers) == 2, res["resources"]  # the C node, then its restart
+    assert abs(res["energy_rel_diff_vs_offline"]) < 1e-3  # the kill's second of safe law only
+    assert (tmp_path / "soak" / "resources.csv").exists()
+    timing_note(f"bench soak c:kw2 on vcan0, {SOAK_HOURS * 3600:.0f} simulated s, faults "
+                f"standard: kill recovered, {res['commands_lost']} lost (flood), energy vs "
+                f"offline {res['energy_rel_diff_vs_offline']:+.1e}; {wall:.0f} s")
