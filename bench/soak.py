@@ -25,11 +25,12 @@ Resources
     -m bench.orchestration.child --node ROLE`` (the recorder's: ``python -m
     bench.orchestration.recorder_child --node recorder``), as ``ROLE:PID``, and the C node (its
     built program, ``controller:PID``); a restarted controller is a new series. Growth = last sample
-    - baseline sample, per node alive at both; ``rss_growth_mb`` and ``fd_growth`` are the largest
-    over nodes. Baseline: the first sample at or after ``min(1 h, max(10 % of the run, run - 1
-    h))``, i.e. hour 1 for runs of 2 h or more (docs/cli.md), the last hour for runs of 1.1 to 2 h,
-    and after the first 10 % (warm-up) for shorter runs; ``rss_growth_mb_per_h`` scales the growth
-    to one hour for comparing short and long runs.
+    - baseline sample, per node alive at the baseline and to the end (its last sample or the one
+    before: the C node ends when the plant reports DONE); ``rss_growth_mb`` and ``fd_growth`` are
+    the largest over nodes. Baseline: the first sample at or after ``min(1 h, max(10 % of the run,
+    run - 1 h))``, i.e. hour 1 for runs of 2 h or more (docs/cli.md), the last hour for runs of 1.1
+    to 2 h, and after the first 10 % (warm-up) for shorter runs; ``rss_growth_mb_per_h`` scales the
+    growth to one hour for comparing short and long runs.
 
 Commands (lockstep: every tick is stepped once, by the command answering it or by a timeout)
     ``commands_lost``: timed-out ticks while a controller was alive, i.e. every tick of the

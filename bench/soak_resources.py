@@ -117,12 +117,14 @@ class TickMonitor:
 
 
 def resource_growth(samples: list[Sample], base_tick: int) -> dict[str, dict]:
-    """Per node: first / baseline / last RSS [MiB] and fds; growth for nodes alive at both the
-    baseline sample and the run's last sample (None otherwise)."""
+    """Per node: first / baseline / last RSS [MiB] and fds; growth from the baseline sample to
+    the node's last one, for nodes alive at the baseline and to the run's end: at its last
+    sample or the one before (the C node ends as soon as the plant reports DONE, before the
+    last tick's sample); None otherwise (e.g. a controller killed mid-run)."""
     if not samples:
         return {}
-    end_tick = max(s.tick for s in samples)
     ticks = sorted({s.tick for s in samples})
+    end_tick = ticks[-1]
     base = next((t for t in ticks if t >= base_tick), end_tick)
     out: dict[str, dict] = {}
     for node in dict.fromkeys(s.node for s in samples):
@@ -133,8 +135,10 @@ def resource_growth(samples: list[Sample], base_tick: int) -> dict[str, dict]:
                "rss_max_mb": max(s.rss_mb for s in mine), "rss_end_mb": mine[-1].rss_mb,
                "fds_end": mine[-1].fds, "rss_growth_mb": None, "fd_growth": None,
                "rss_growth_mb_per_h": None}
-        if base in at and end_tick in at:
-            b, e = at[base], at[end_tick]
+        last = mine[-1].tick
+        to_the_end = last == end_tick or (len(ticks) > 1 and last == ticks[-2] > base)
+        if base in at and to_the_end:
+            b, e = at[base], mine[-1]
             row.update(rss_growth_mb=e.rss_mb - b.rss_mb, fd_growth=e.fds - b.fds)
             if e.sim_s > b.sim_s:
                 row["rss_growth_mb_per_h"] = row["rss_growth_mb"] * 3600.0 / (e.sim_s - b.sim_s)

@@ -118,6 +118,14 @@ def test_resource_growth_per_node_from_baseline_to_end():
     assert rows["plant:10"]["rss_growth_mb_per_h"] == pytest.approx(3.5 * 3600 / 0.49)
     assert rows["controller:11"]["rss_growth_mb"] is None  # killed before the end
     assert rows["controller:12"]["rss_growth_mb"] is None  # started after the baseline
+    # a node gone only at the last sample (the C node ends when the plant reports DONE)
+    s = [Sample(t, t / 100, t / 50, name, pid, rss, 4) for t in (0, 50, 80, 99)
+         for name, pid, rss in (("plant:10", 10, 100.0 + t / 10), ("controller:13", 13, 1.0 + t))
+         if not (name == "controller:13" and t == 99)]
+    rows = resource_growth(s, base_tick=40)
+    assert rows["controller:13"]["rss_growth_mb"] == 30.0      # tick 50 to tick 80
+    assert rows["controller:13"]["rss_growth_mb_per_h"] == pytest.approx(30.0 * 3600 / 0.3)
+    assert rows["plant:10"]["rss_growth_mb"] == pytest.approx(4.9)
 
 
 def test_accounting_catches_lost_and_double_applied_commands():

@@ -264,6 +264,8 @@ def test_c_node_soak_with_standard_faults_recovers_and_is_sampled(tmp_path, timi
     assert res["frames_rejected_by_reason"]["bad_crc"] >= 3  # the corrupted commands and more
     controllers = [name for name in res["resources"] if name.startswith("controller:")]
     assert len(controllers) == 2, res["resources"]  # the C node, then its restart
+    for name in controllers:  # the C node's own process, not Python's (1.2 MiB measured)
+        assert res["resources"][name]["rss_end_mb"] < 16.0, res["resources"][name]
     assert abs(res["energy_rel_diff_vs_offline"]) < 1e-3  # the kill's second of safe law only
     assert (tmp_path / "soak" / "resources.csv").exists()
     timing_note(f"bench soak c:kw2 on vcan0, {SOAK_HOURS * 3600:.0f} simulated s, faults "
