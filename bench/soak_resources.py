@@ -43,20 +43,28 @@ def node_processes(threads: bool) -> list[tuple[str, int]]:
     for entry in os.scandir("/proc"):
         if not entry.name.isdigit():
             continue
+        if parent_pid(int(entry.name)) != me:
+            continue
         try:
-            with open(f"/proc/{entry.name}/stat") as f:
-                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
-            if ppid != me:
-                continue
             with open(f"/proc/{entry.name}/cmdline", "rb") as f:
                 argv = f.read().decode(errors="replace").split("\0")
-        except (OSError, IndexError, ValueError):
+        except OSError:
             continue  # gone meanwhile
         if "--node" in argv[:-1]:
             found.append((f"{argv[argv.index('--node') + 1]}:{entry.name}", int(entry.name)))
         elif is_c_node(argv[0]):
             found.append((f"controller:{entry.name}", int(entry.name)))
     return found
+
+
+def parent_pid(pid: int) -> int | None:
+    """The parent of process ``pid`` (None once it is gone): field 4 of /proc/PID/stat, read
+    after the command name's closing parenthesis (a name may hold spaces and parentheses)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return int(f.read().rsplit(")", 1)[1].split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def is_c_node(program: str) -> bool:

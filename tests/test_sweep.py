@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from bench.soak_resources import parent_pid
 from learner.engine_ray import PROBE_S
 from learner.sweep import METRICS
 
@@ -69,19 +70,9 @@ def test_sweep_same_table_on_both_engines_and_resumes(grid, tmp_path, cli, ray_e
     assert status == 2 and "holds a sweep of another grid" in err and len(err.splitlines()) == 1
 
 
-def _parent(pid: int) -> int:
-    """The parent of process ``pid`` (0 when it is gone): field 4 of /proc/PID/stat, read after
-    the command name's closing parenthesis (a name may hold spaces)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return 0
-    return int(stat[stat.rindex(")") + 2:].split()[1])
-
-
 def _descends_from(pid: int, root: int) -> bool:
-    while pid > 1:
-        pid = _parent(pid)
+    while pid is not None and pid > 1:
+        pid = parent_pid(pid)
         if pid == root:
             return True
     return False

@@ -36,7 +36,7 @@ from pathlib import Path
 import pytest
 
 from bench import guest, vcan
-from bench.soak_resources import is_c_node
+from bench.soak_resources import is_c_node, parent_pid
 from tests.vcan.conftest import raw_can_socket
 
 REPO = guest.REPO
@@ -61,12 +61,13 @@ def c_node_pid(parent: int) -> int | None:
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
+        if parent_pid(int(entry)) != parent:
+            continue
         try:
-            stat = Path(f"/proc/{entry}/stat").read_text()
             argv0 = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")[0].decode()
         except OSError:
             continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == parent and is_c_node(argv0):
+        if is_c_node(argv0):
             return int(entry)
     return None
 
