@@ -73,8 +73,8 @@ class Twin:
     def log_needed(self, target_se: float = PINNED_SE) -> dict[str, float]:
         """Per knob whose SE is above target_se: about the fitted log [s] that would bring its
         SE to target_se, fitted_s (se / target_se)^2 (an SE falls as 1 / sqrt(the log's length);
-        docs/learning.md "How much log pins friction" measures how well). Empty for a twin whose
-        fit record does not say how much log it fitted."""
+        docs/learning.md "How much log brings friction within 2 %" measures how well). Empty for
+        a twin whose fit record does not say how much log it fitted."""
         fitted = finite_number(self.fit.get("fitted_s"))
         if fitted is None or fitted <= 0:
             return {}
