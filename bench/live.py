@@ -14,7 +14,8 @@ in the log.
 Rate: at most ``rate_hz`` messages per second per channel (default 20, wall clock). The node
 wakes every 1 / rate_hz s, drains every frame queued on its bus, and publishes the latest frame
 of each message heard since the last round; everything in between is dropped (the MCAP recorder
-stays the source of truth). Draining in rounds instead of a Notifier wake-up per frame is what
+stays the source of truth). ``/live/derived`` follows simulated time instead: one sample every
+:func:`derived_every_ticks` ticks, whatever the host's speed. Draining in rounds instead of a Notifier wake-up per frame is what
 keeps the bench's lockstep speed (docs/live.md, docs/performance.md).
 
 Clients: any number, or none (then nothing is serialised). A client that connects late gets the
@@ -46,7 +47,7 @@ from dbc.database import database
 from dbc.errors import SpecError
 from dbc.mcap_format import DecodeFailure, FrameDecoder, message_schema, timestamp_ns, topic_for
 from dbc.node import Node
-from dbc.ticks import at_or_after
+from dbc.ticks import at_or_before
 from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w
 
 RATE_HZ = 20.0  # messages per second per channel, wall clock (docs/live.md)
@@ -132,9 +133,27 @@ class LiveServer:
 
 # ---- the node -----------------------------------------------------------------------------------
 
+def derived_every_ticks(rate_hz: float, dt_s: float) -> int:
+    """Ticks between two ``/live/derived`` samples: the smallest power of two whose span is at
+    least 1 / ``rate_hz`` of simulated time (a power of two divides the 16-bit tick's wrap)."""
+    ticks = 1
+    while ticks * dt_s * rate_hz < 1.0 - 1e-9:
+        ticks *= 2
+    return ticks
+
+
+def _tick16_reader(signal) -> tuple[int, int]:
+    """(shift, mask) that read a little-endian unsigned DBC signal from a frame's bytes as an
+    integer, from the signal's own definition (cantools)."""
+    if signal.byte_order != "little_endian" or signal.is_signed or signal.scale != 1:
+        raise ValueError(f"{signal.name}: expected a little-endian unsigned raw counter")
+    return signal.start, (1 << signal.length) - 1
+
+
 class LiveNode(Node):
     """Listens to every frame and publishes, ``rate_hz`` times a second (wall clock), the latest
-    frame of each DBC message heard since the last round, plus one derived sample."""
+    frame of each DBC message heard since the last round, plus the derived samples of the
+    sampled ticks (every ``every_ticks``-th) heard since then."""
 
     role = "live"
     consumes = None  # every frame: no kernel filter
@@ -149,18 +168,22 @@ class LiveNode(Node):
         self._id_b = database().get_message_by_name("PlantMeasB").frame_id
         self._id_status = database().get_message_by_name("PlantStatus").frame_id
         # (receive timestamp [s], Message) as drain() gives them: the latest of each frame id,
-        # and the last PlantMeasA/B pair
+        # and the PlantMeasA/B pairs of the sampled ticks since the last round
         self._latest: dict[tuple[int, bool], tuple[float, can.Message]] = {}
-        self._pair: tuple[tuple[float, can.Message] | None, tuple[float, can.Message]] | None = None
+        self._pairs: list[tuple[tuple[float, can.Message] | None, tuple[float, can.Message]]] = []
         plant = PlantParams()
         self.r_r_m, self.u_floor_m_s = plant.r_r_m, plant.u_floor_m_s
         self.dt_s = plant.dt_control_s
+        self.every_ticks = derived_every_ticks(rate_hz, self.dt_s)
+        self._tick_shift, self._tick_mask = _tick16_reader(
+            database().get_message_by_name("PlantMeasB").get_signal_by_name("MeasB_Tick16"))
         self.p_star_coeff = float(p_star_w(1.0))  # P* = coeff * U^3 [W / (m/s)^3]
         self.status_tick: int | None = None
         self._last: tuple[int, float, float] | None = None  # tick, P*, P_elec of the last sample
         self.e_star_j = self.e_elec_j = 0.0
         self.run_index = 1  # bus runs seen: the tick going back means the next run began
         self.published = 0
+        self.derived_published = 0
         self.rounds = 0
         self.max_round_ms = 0.0
         self.decode_failures = 0
@@ -191,15 +214,17 @@ class LiveNode(Node):
         self.max_round_ms = max(self.max_round_ms, (time.perf_counter() - t0) * 1e3)
 
     def _drain(self) -> None:
-        """Every queued frame: keep the latest per ID, and the last PlantMeasA/B pair (the plant
-        sends A then B each tick)."""
+        """Every queued frame: keep the latest per ID, and the PlantMeasA/B pair of every
+        ``every_ticks``-th tick (the plant sends A then B each tick)."""
         latest, id_a, id_b = self._latest, self._id_a, self._id_b
+        shift, mask, every = self._tick_shift, self._tick_mask, self.every_ticks
         frames = drain(self._bus)
         for entry in frames:
             msg = entry[1]
             key = (msg.arbitration_id, msg.is_extended_id)
-            if key[0] == id_b and not key[1]:
-                self._pair = (latest.get((id_a, False)), entry)
+            if (key[0] == id_b and not key[1] and len(msg.data) == 8
+                    and (int.from_bytes(msg.data, "little") >> shift & mask) % every == 0):
+                self._pairs.append((latest.get((id_a, False)), entry))
             latest[key] = entry
         self.decoder.received += len(frames)
 
@@ -221,6 +246,7 @@ class LiveNode(Node):
     def _publish(self) -> None:
         latest, self._latest = self._latest, {}
         channel = self.bus_config.channel
+        run_done = False
         for timestamp, sent in latest.values():
             msg = received(timestamp, sent, channel)  # a copy of the few frames published
             # PlantStatus always: the derived samples need its tick
@@ -228,14 +254,17 @@ class LiveNode(Node):
             if decoded is None:
                 continue
             name, record = decoded
-            if name == "PlantStatus":  # after a run's end, the next run's ticks start at 0
-                done = record["PlantMode"] in ("DONE", "STOPPED")
-                self.status_tick = None if done else record["Tick"]
+            if name == "PlantStatus":
+                self.status_tick = record["Tick"]
+                run_done = record["PlantMode"] in ("DONE", "STOPPED")
             self.server.channels[name].log(_JSON(record).encode(), log_time=timestamp_ns(msg))
             self.published += 1
-        pair, self._pair = self._pair, None
-        if pair is not None and pair[0] is not None:
-            self._publish_derived(*(received(ts, m, channel) for ts, m in pair))
+        pairs, self._pairs = self._pairs, []
+        for pair in pairs:
+            if pair[0] is not None:
+                self._publish_derived(*(received(ts, m, channel) for ts, m in pair))
+        if run_done:  # after a run's end, the next run's ticks start at 0
+            self.status_tick = None
 
     def _publish_derived(self, msg_a: can.Message, msg_b: can.Message) -> None:
         a, b = self._decode(msg_a), self._decode(msg_b)
@@ -243,11 +272,11 @@ class LiveNode(Node):
             return
         a, b = a[1], b[1]
         tick16 = a["MeasA_Tick16"]
-        # the latest PlantStatus is of the pair's tick k, of k - 1 (its status not heard yet) or
-        # of k + 1 (the DONE after the last tick): the pair's full tick is the first at or after
-        # status - 1 with these low 16 bits
+        # the latest PlantStatus is of this round's last tick, of the tick before it (its status
+        # not heard yet) or of the tick after it (the DONE after the last tick): the pair's full
+        # tick is the last at or before status + 1 with these low 16 bits
         tick = (tick16 if self.status_tick is None
-                else int(at_or_after(self.status_tick - 1, tick16)))
+                else int(at_or_before(self.status_tick + 1, tick16)))
         u, w = a["U_w"], a["Omega_r"]
         p_star, p_elec = self.p_star_coeff * u**3, b["V_L"] * b["I_L"]
         if self._last is not None and tick < self._last[0]:
@@ -271,10 +300,13 @@ class LiveNode(Node):
         if all(math.isfinite(v) for v in sample.values()):
             self.server.derived.log(_JSON(sample).encode(), log_time=timestamp_ns(msg_b))
             self.published += 1
+            self.derived_published += 1
 
     def result(self) -> dict:
-        return {"port": self.server.port, "rate_hz": 1.0 / self.period_s, "runs": self.run_index,
-                "messages_published": self.published, "rounds": self.rounds,
+        return {"port": self.server.port, "rate_hz": 1.0 / self.period_s,
+                "derived_every_ticks": self.every_ticks, "runs": self.run_index,
+                "messages_published": self.published,
+                "derived_published": self.derived_published, "rounds": self.rounds,
                 "max_round_ms": round(self.max_round_ms, 3), "cpu_s": round(self.cpu_s, 3),
                 "decode_failures": self.decode_failures,
                 "receive_buffer_bytes": self.receive_buffer_granted}

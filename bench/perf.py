@@ -15,6 +15,7 @@ from controller.policies import rbf_policy
 from learner.perf import mh_iterations_per_s
 from learner.simulator import Scenario
 from plant_emulator.params import PlantParams
+from plant_emulator.wind import parse_wind
 
 ROLLOUT_S = 150.0
 
@@ -79,6 +80,18 @@ def host_stalls(seconds: float = 3.0, threshold_s: float = 0.0005) -> dict:
     }
 
 
+def wind_sample_ms(specs: tuple[str, ...] = ("dryden:seed=3", "kaimal:mean=8,ti=0.25,seed=1"),
+                   duration_s: float = 600.0) -> float:
+    """The slowest of ``specs`` sampled for ``duration_s`` at the plant's 1 ms step [ms]."""
+    worst = 0.0
+    for spec in specs:
+        wind = parse_wind(spec)
+        start = time.perf_counter()
+        wind.sample(duration_s, PlantParams().dt_plant_s)
+        worst = max(worst, time.perf_counter() - start)
+    return worst * 1e3
+
+
 def collect() -> dict:
     """All figures of `bench perf --json`."""
 
@@ -98,5 +111,6 @@ def collect() -> dict:
         "speedup_vs_python": python_s / median,
         **host_stalls(),
         "mh_iterations_per_s": mh_iterations_per_s(),
+        "wind_sample_ms_600s": wind_sample_ms(),
     }
     return figures

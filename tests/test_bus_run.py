@@ -171,10 +171,13 @@ def test_realtime_reports_latency_and_deadline_misses(bus):
     spec = BenchSpec("step:10", "kw2", 1.0, seed=1, mode="realtime")
     result = run_bench(spec, bus)
     assert result["ticks"] == 100
-    assert result["latency_ms"]["n"] >= 90
-    assert result["latency_ms"]["p50"] < 10.0
-    assert result["deadline_misses"] >= 0
-    assert 0.9 < result["wall_s"] < 3.0
+    # how late the commands are, and so how many miss their deadline, is the host's speed: only
+    # their consistency is asserted (the figures are measured by `bench perf`, docs/performance.md)
+    latency = result["latency_ms"]
+    assert latency["n"] >= 90
+    assert 0 < latency["p50"] <= latency["p99"] <= latency["max"]
+    assert 0 <= result["deadline_misses"] <= result["ticks"]
+    assert result["wall_s"] > 0.9  # realtime: never faster than its clock
 
 
 def _bench(*args: str) -> subprocess.CompletedProcess:

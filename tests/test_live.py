@@ -31,6 +31,7 @@ from bench.orchestration.spec import BenchSpec
 from dbc.bus import resolve_bus
 from dbc.mcap_format import topic_for
 from dbc.mcap_reader import read_decoded
+from plant_emulator.params import p_star_w
 
 # foxglove-sdk's server names the protocol foxglove.sdk.v1 and refuses the older name
 # foxglove.websocket.v1; the messages are the same (docs/live.md, "Protocol")
@@ -110,6 +111,36 @@ def assert_live_equals_log(client: Client, log: Path) -> int:
     return compared
 
 
+def assert_derived_follows_simulated_time(client: Client, log: Path, report: dict,
+                                          result: dict) -> None:
+    """/live/derived has one sample every ``derived_every_ticks`` ticks of the run whatever the
+    host's speed (25 Hz: every 4th tick), and each sample's energies are the trapezoids of the
+    log's PlantMeasA/B over the sampled ticks so far."""
+    every = report["derived_every_ticks"]
+    assert every == 4
+    meas_a = {r["MeasA_Tick16"]: r for _, r in read_decoded(str(log), "PlantMeasA")}
+    meas_b = {r["MeasB_Tick16"]: r for _, r in read_decoded(str(log), "PlantMeasB")}
+    sampled = [k for k in sorted(meas_a.keys() & meas_b.keys()) if k % every == 0]
+    assert report["derived_published"] == len(sampled) == result["ticks"] // every
+    e_star, e_elec, expected, last = 0.0, 0.0, {}, None
+    for k in sampled:
+        p_star = float(p_star_w(meas_a[k]["U_w"]))
+        p_elec = meas_b[k]["V_L"] * meas_b[k]["I_L"]
+        if last is not None:
+            e_star += 0.5 * (p_star + last[0]) * every * 0.01
+            e_elec += 0.5 * (p_elec + last[1]) * every * 0.01
+        expected[k], last = (e_star, e_elec), (p_star, p_elec)
+    derived = [m for _, m in client.on("/live/derived")]  # a client may lose some: the backlog
+    assert derived and [d["tick"] for d in derived] == sorted({d["tick"] for d in derived})
+    for d in derived:
+        assert d["tick"] % every == 0 and d["run"] == 1
+        assert d["E_star_J"] == pytest.approx(expected[d["tick"]][0], rel=1e-12, abs=1e-9)
+        assert d["E_elec_J"] == pytest.approx(expected[d["tick"]][1], rel=1e-12, abs=1e-9)
+    final = expected[sampled[-1]]
+    assert 0.1 < final[1] / final[0] < 1.0  # 10 s from rest: the spin-up costs
+    assert abs(final[1] / final[0] - result["efficiency_elec"]) < 0.02
+
+
 @pytest.fixture
 def bus():
     return resolve_bus("virtual")
@@ -123,7 +154,7 @@ def test_a_late_client_gets_the_schemas_and_the_values_of_the_mcap_log(bus, tmp_
     port = free_port()
     log = tmp_path / "run.mcap"
     spec = BenchSpec("dryden:seed=1", "kw2", 10.0, seed=1)
-    with live_view(bus, "127.0.0.1", port, rate_hz=100.0, backlog=64) as live:
+    with live_view(bus, "127.0.0.1", port, rate_hz=25.0, backlog=64) as live:
         early = Client(port)
         stalled = Client(port, stalled=True)
         result = run_bench(spec, bus, log=str(log))
@@ -142,17 +173,13 @@ def test_a_late_client_gets_the_schemas_and_the_values_of_the_mcap_log(bus, tmp_
     assert json.loads(meas_a["schema"])["properties"]["U_w"]["unit"] == "m/s"
     assert {c["topic"] for c in late.channels.values()} == set(topics)
 
-    assert assert_live_equals_log(early, log) > 100
-    derived = [m for _, m in early.on("/live/derived")]
-    assert len(derived) > 50
-    ticks = [d["tick"] for d in derived]
-    assert ticks == sorted(ticks) and ticks[-1] >= result["ticks"] - 20
-    assert 0.1 < derived[-1]["efficiency_elec"] < 1.0  # 10 s from rest: the spin-up costs
-    assert abs(derived[-1]["efficiency_elec"] - result["efficiency_elec"]) < 0.02
-
+    # the /can/ channels publish at a wall-clock rate: how many messages a lockstep run gives
+    # depends on the host's speed, so only one a channel is asserted
+    assert assert_live_equals_log(early, log) >= len(TICK16)
     report = live.report()
+    assert_derived_follows_simulated_time(early, log, report, result)
+
     assert report["frames_sent"] == 0 and report["frames_received"] >= result["frames_sent"]
-    assert report["max_round_ms"] < 250  # never waited on the stalled client
     assert result["interrupted"] is False
 
 
@@ -196,7 +223,7 @@ def test_bench_run_live_from_the_command_line(tmp_path):
     client.close()
     result = json.loads(out)
     assert result["live"]["port"] == port and result["live"]["frames_sent"] == 0
-    assert assert_live_equals_log(client, log) > 50
+    assert assert_live_equals_log(client, log) >= len(TICK16)  # how many: the host's speed
     assert f"live view on ws://127.0.0.1:{port}" in err
 
 

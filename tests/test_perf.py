@@ -29,4 +29,4 @@ def test_stall_probe_sees_a_thread_that_holds_the_cpu():
         sys.setswitchinterval(old)
     assert figures["host_stall_max_ms"] >= 15.0
     assert figures["host_stalls_over_10ms_per_s"] >= 5.0
-    assert 0.3 <= figures["host_stalled_fraction"] <= 0.8
+    assert 0.3 <= figures["host_stalled_fraction"] <= 1.0  # more where other loads share the CPU

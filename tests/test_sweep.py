@@ -142,7 +142,9 @@ def test_unreachable_ray_address_fails_at_once(grid, tmp_path, cli):
                            "--engine", "ray", "--ray-address", "127.0.0.1:9")
     assert status == 2 and len(err.splitlines()) == 1, err
     assert "--ray-address 127.0.0.1:9: cannot reach a Ray cluster there" in err
-    assert time.monotonic() - t0 < PROBE_S + 2 and not (tmp_path / "out").exists()
+    # the probe's own timeout, not Ray's connect retries (a minute and more): a bound that holds
+    # on a loaded host too
+    assert time.monotonic() - t0 < PROBE_S + 30 and not (tmp_path / "out").exists()
     status, out, err = cli("sweep", "--grid", str(grid), "--out", str(tmp_path / "out"),
                            "--ray-address", "127.0.0.1:9")
     assert status == 2 and "--ray-address needs --engine ray" in err

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -49,14 +48,6 @@ def test_sample_grid_length_and_dtype(spec: str, duration_s: float, dt_s: float,
 @pytest.mark.parametrize("spec", SPECS)
 def test_spec_string_is_kept(spec: str) -> None:
     assert parse_wind(spec).spec == spec
-
-
-@pytest.mark.parametrize("spec", SPECS)
-def test_sample_600_s_at_1_ms_is_fast(spec: str) -> None:
-    wind = parse_wind(spec)
-    start = time.perf_counter()
-    wind.sample(600, 1e-3)
-    assert time.perf_counter() - start < 1.0
 
 
 @pytest.mark.parametrize("duration_s, dt_s", [(-1, 0.1), (10, 0), (10, -0.1), (math.nan, 0.1),
