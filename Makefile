@@ -1,23 +1,31 @@
 # The two commands of the README: `make run` and `make test`.
+# `make run` installs the base package only (what the main job imports); `make test` adds the
+# test tools and the rl (DDPG: torch, stable-baselines3) and fleet (Ray) extras, so every test runs.
 PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
-STAMP   := $(VENV)/.installed
+PIP     := PYTHONWARNINGS=ignore $(BIN)/pip install -q
+BASE    := $(VENV)/.installed-base
+FULL    := $(VENV)/.installed-test
 
 .PHONY: run test venv clean
 
-$(STAMP): pyproject.toml
+$(BASE): pyproject.toml
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test,rl,fleet]'
-	touch $(STAMP)
+	$(PIP) --upgrade pip
+	$(PIP) -e .
+	touch $(BASE)
 
-venv: $(STAMP)
+$(FULL): $(BASE)
+	$(PIP) -e '.[test,rl,fleet]'
+	touch $(FULL)
 
-run: $(STAMP)
+venv: $(FULL)
+
+run: $(BASE)
 	$(BIN)/bench main --out out/main
 
-test: $(STAMP)
+test: $(FULL)
 	$(BIN)/python -m pytest -q -m "not vcan"
 	$(BIN)/bench vcan test -- -q
 

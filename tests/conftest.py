@@ -10,10 +10,22 @@ import numpy as np
 import pytest
 
 from bench.cli import main as bench_main
+from bench.commands.extras import extra_message, missing_modules
 from controller.kernels import KIND_TABLE
 from dbc.mcap_reader import read_decoded
 from controller.policies import Policy
 from plant_emulator.params import PlantParams
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "extra(name): needs the optional dependency group NAME of "
+                            "pyproject.toml (rl, fleet): skipped in one line without it")
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    for mark in item.iter_markers("extra"):
+        if missing_modules(mark.args[0]):
+            pytest.skip(extra_message(mark.args[0], item.nodeid.split("::")[0]))
 
 
 @pytest.fixture
@@ -80,7 +92,9 @@ def cli(capsys: pytest.CaptureFixture[str]):
 def ray_engine():
     """One local Ray of 2 CPUs for the whole session (it takes seconds to start), shut down at
     the end; the verbs' --engine ray joins it (learner/engine_ray.py). Skipped without Ray."""
-    engine_ray = pytest.importorskip("learner.engine_ray")
+    if missing_modules("fleet"):
+        pytest.skip(extra_message("fleet", "the ray_engine fixture"))
+    import learner.engine_ray as engine_ray
     engine = engine_ray.RayEngine(num_cpus=2)
     engine.start()
     try:

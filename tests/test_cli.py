@@ -71,3 +71,27 @@ def test_every_verb_has_help():
     for verb in ("simulate", "perf"):
         assert verb in out.stdout
         assert bench(verb, "--help").returncode == 0
+
+
+WITHOUT = ("import sys\n"
+           "for name in sys.argv.pop(1).split(','):\n"
+           "    sys.modules[name] = None  # `import name` raises ModuleNotFoundError\n"
+           "from bench.cli import main\n"
+           "sys.exit(main(sys.argv[1:]))\n")
+
+
+@pytest.mark.parametrize("blocked, args, extra", [
+    ("torch,stable_baselines3,gymnasium", ["train", "--algo", "ddpg", "--episodes", "1"], "rl"),
+    ("ray", ["train", "--stage", "1", "--engine", "ray"], "fleet"),
+    ("ray", ["fleet", "perf"], "fleet"),
+])
+def test_a_verb_whose_extra_is_missing_says_which_in_one_line(tmp_path, blocked, args, extra):
+    """The base install (`make run`'s) lacks the rl and fleet extras: a verb that needs one says
+    which, in one line, exit 2, and writes nothing."""
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-c", WITHOUT, blocked, *args, "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and len(proc.stderr.splitlines()) == 1, proc.stderr
+    assert f"needs the {extra} extra" in proc.stderr and f"pip install -e '.[{extra}]'" in \
+        proc.stderr
+    assert not out.exists() or not any(out.iterdir())

@@ -16,11 +16,17 @@ import time
 import warnings
 from pathlib import Path
 
-import gymnasium
 import numpy as np
 import pytest
-import torch
-from gymnasium.utils.env_checker import check_env
+
+from bench.commands.extras import extra_message, missing_modules
+
+if missing_modules("rl"):
+    pytest.skip(extra_message("rl", "tests/test_ddpg.py"), allow_module_level=True)
+
+import gymnasium  # noqa: E402
+import torch  # noqa: E402
+from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 from controller.actor import (
     OBS_OFFSET,

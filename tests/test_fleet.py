@@ -68,8 +68,9 @@ def test_fleet_relearn_same_thetas_on_both_engines(fleet, tmp_path, cli, ray_eng
     (["relearn", "{tmp}/missing", "--out", "{out}"], "not a directory"),
     (["relearn", "{empty}", "--out", "{out}", "--iterations", "5"], "--iterations must be >= 50"),
     (["make", "--turbines", "0", "--out", "{out}"], "must be an integer >= 1"),
-    (["make", "--turbines", "2", "--out", "{out}", "--engine", "ray", "--ray-address",
-      "127.0.0.1:9"], "cannot reach a Ray cluster there"),
+    pytest.param(["make", "--turbines", "2", "--out", "{out}", "--engine", "ray", "--ray-address",
+                  "127.0.0.1:9"], "cannot reach a Ray cluster there",
+                 marks=pytest.mark.extra("fleet")),
 ])
 def test_bad_fleet_input_is_one_line(tmp_path, cli, argv, needle):
     (tmp_path / "empty").mkdir()

@@ -15,7 +15,6 @@ from pathlib import Path
 import pytest
 
 from bench.soak_resources import parent_pid
-from learner.engine_ray import PROBE_S
 from learner.sweep import METRICS
 
 GRID = """controllers = ["kw2", "rlmcmc"]
@@ -136,7 +135,10 @@ def test_bad_grid_is_one_line(tmp_path, cli, grid_text, needle):
     assert err.startswith("bench sweep: error:") and not (tmp_path / "out").exists()
 
 
+@pytest.mark.extra("fleet")
 def test_unreachable_ray_address_fails_at_once(grid, tmp_path, cli):
+    from learner.engine_ray import PROBE_S
+
     t0 = time.monotonic()
     status, out, err = cli("sweep", "--grid", str(grid), "--out", str(tmp_path / "out"),
                            "--engine", "ray", "--ray-address", "127.0.0.1:9")

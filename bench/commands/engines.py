@@ -9,6 +9,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 from bench.commands.common import positive_int
+from bench.commands.extras import needs_extra
 
 
 def add_engine_args(parser: argparse.ArgumentParser, workers: bool = True) -> None:
@@ -44,10 +45,8 @@ def engine_from_args(args: argparse.Namespace, workers: int | None = None) -> It
     if address and getattr(args, "workers", None):
         raise SpecError("--workers sets the CPUs of an embedded Ray; a cluster "
                         f"({address}) has its own")
-    try:
+    with needs_extra("fleet", "--engine ray"):
         from learner.engine_ray import RayEngine
-    except ImportError:
-        raise SpecError("--engine ray needs Ray: pip install -e '.[fleet]'") from None
     engine = RayEngine(address, workers)
     try:
         engine.start()

@@ -18,6 +18,7 @@ import argparse
 
 from bench.commands.common import Output, positive_int, positive_number, seed_number, writing
 from bench.commands.engines import add_engine_args, engine_from_args
+from bench.commands.extras import needs_extra
 
 REPORT_FILES = ("report.md", "report.json", "fleet.png")
 
@@ -181,12 +182,8 @@ def run_perf(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     with writing([Output("--out", out, "dir", writes=("perf.json",))]):
-        try:
+        with needs_extra("fleet", "bench fleet perf"):
             from bench.fleet_perf import measure
-        except ImportError:
-            from dbc.errors import SpecError
-
-            raise SpecError("bench fleet perf needs Ray: pip install -e '.[fleet]'") from None
         r = measure(out, args.winds, args.duration, args.repeats)
     if args.json:
         sys.stdout.write(json.dumps(r) + "\n")

@@ -31,6 +31,7 @@ from bench.commands.common import (
     writing,
 )
 from bench.commands.engines import add_engine_args, engine_from_args
+from bench.commands.extras import needs_extra
 
 STAGE_FILES = ("theta_S{k}.json", "chains_S{k}.npz", "diagnostics_S{k}.json", "trace_S{k}.png")
 STAGES_ALL = (1, 2, 3)  # --stage all: the paper's stages and site adaptation
@@ -135,7 +136,8 @@ def run_ddpg(args) -> int:
     given += ["engine"] * (args.engine != "local") + ["ray_address"] * bool(args.ray_address)
     if given:
         raise SpecError(f"--{given[0].replace('_', '-')} is an option of --algo rlmcmc, not ddpg")
-    from learner.ddpg import DdpgConfig, train_ddpg
+    with needs_extra("rl", "--algo ddpg"):
+        from learner.ddpg import DdpgConfig, train_ddpg
 
     out = Path(args.out)
     outputs = [Output("--out", out, "dir", writes=DDPG_FILES)]
