@@ -1,8 +1,10 @@
 """The turbine plant: parameters, numba kernels, the stepping object, winds, sensor noise.
 
 Numba's on-disk cache keys a kernel on its own file only, so a kernel that inlines a changed
-kernel from another file would be loaded stale. Unless NUMBA_CACHE_DIR is set, the cache goes to
-a folder named for a hash of every project module that defines kernels, before numba is imported.
+kernel from another file would be loaded stale, and so would a kernel that compiles in a changed
+constant of plant_emulator/params.py (the C_p polynomial and its extension). Unless
+NUMBA_CACHE_DIR is set, the cache goes to a folder named for a hash of every project module that
+defines kernels and of params.py, before numba is imported.
 """
 
 import hashlib
@@ -12,11 +14,12 @@ from pathlib import Path
 
 def _kernel_cache_dir() -> str:
     root = Path(__file__).resolve().parent.parent
+    params = root / "plant_emulator" / "params.py"
     digest = hashlib.sha256()
     for pkg in ("plant_emulator", "controller", "learner", "bench"):
         for path in sorted((root / pkg).glob("*.py")):
             source = path.read_bytes()
-            if b"njit" in source:
+            if b"njit" in source or path == params:
                 digest.update(source)
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
     return str(base / "vawt-bench" / "numba" / digest.hexdigest()[:16])

@@ -13,7 +13,10 @@ import numpy as np
 from numba import njit
 
 from plant_emulator.params import (
+    CP_FIT_EDGE,
     CP_POLY,
+    CQ_DRAG,
+    CQ_LIFT,
     P_B,
     P_CPAMP,
     P_CPSTAR,
@@ -49,7 +52,11 @@ _P1, _P2, _P3, _P4, _P5, _P6 = CP_POLY
 
 @njit(cache=True, inline="always")
 def cq_nominal(lam: float) -> float:
-    """Torque coefficient C_q = C_p / lambda of the nominal polynomial (finite at lambda = 0)."""
+    """Torque coefficient C_q = C_p / lambda of the nominal rotor (finite at lambda = 0): the
+    fitted polynomial up to lambda = CP_FIT_EDGE, beyond it lift minus blade drag,
+    CQ_LIFT - CQ_DRAG lambda^2, with the same value and slope at the edge."""
+    if lam > CP_FIT_EDGE:
+        return CQ_LIFT - CQ_DRAG * lam * lam
     return ((((_P1 * lam + _P2) * lam + _P3) * lam + _P4) * lam + _P5) * lam + _P6
 
 

@@ -15,6 +15,27 @@ import numpy as np
 from dbc.errors import SpecError
 
 CP_POLY = (-0.3015, 1.9004, -4.3520, 4.1121, -1.2969, 0.2954)  # p1..p6, C_p = sum p_k l^(7-k)
+# The polynomial holds up to CP_FIT_EDGE (lambda of the nominal rotor, lambda / s with the knobs);
+# beyond it C_q = CQ_LIFT - CQ_DRAG lambda^2, matched in value and slope at the edge
+# (docs/plant-model.md, "Beyond the fit: lift and blade drag").
+CP_FIT_EDGE = 2.5
+
+
+def cq_fit(lam: float) -> float:
+    """C_q = C_p / lambda of the fitted polynomial, by the kernels' Horner rule (bit for bit)."""
+    p1, p2, p3, p4, p5, p6 = CP_POLY
+    return ((((p1 * lam + p2) * lam + p3) * lam + p4) * lam + p5) * lam + p6
+
+
+def _cq_extension() -> tuple[float, float]:
+    """(CQ_LIFT, CQ_DRAG) of c - g lambda^2 with the fit's value and slope at CP_FIT_EDGE."""
+    x = CP_FIT_EDGE
+    slope = float(np.polyval(np.polyder(np.array(CP_POLY)), x))
+    drag = -slope / (2.0 * x)
+    return cq_fit(x) + drag * x * x, drag
+
+
+CQ_LIFT, CQ_DRAG = _cq_extension()
 
 
 @dataclass(frozen=True)
@@ -198,9 +219,10 @@ def kw2_gain(p: PlantParams | None = None) -> float:
 # ---- valid ranges (docs/plant-model.md "Valid ranges"): outside them the model is not trusted ----
 BETZ_CP = 16.0 / 27.0  # no rotor extracts more than this fraction of the wind's power
 # (lo, hi) of every --plant knob, inclusive; nominal 1. Over all of them together the model's
-# figures stay finite and close its energy balance for the step, sine, Dryden and file winds of
-# plant_emulator.wind's range (tests/test_bad_input_physics.py; Kaimal: that module's docstring).
-# Below tsr_scale 0.75 or inertia 0.5 a rotor starting in a calm wind is too stiff for the step.
+# figures stay finite and close its energy balance for every wind of plant_emulator.wind's range
+# (tests/test_bad_input_physics.py). The ends date from the polynomial's lambda^5 torque beyond
+# the fit, which made a rotor in a calm wind too stiff for the step below tsr_scale 0.75 or
+# inertia 0.5 (docs/plant-model.md "Valid ranges").
 KNOB_RANGES = {
     "cp_amp": (0.5, BETZ_CP / CP_STAR),  # C_p' peak a C_p* <= the Betz limit: a <= 1.486
     "tsr_scale": (0.75, 1.5),            # lambda* from 0.94 to 1.88

@@ -51,11 +51,11 @@ class NumericalFailure(SpecError):
 # The energy balance every run obeys (docs/plant-model.md "Valid ranges"):
 #   E_aero = E_elec + E_friction + E_copper + (ke_end - ke_0)
 # exactly in the continuous model; the kernel's midpoint rotor step and Simpson energies keep it
-# within ~1e-4 of the run's energy scale (energy_balance) on the step, sine, Dryden and file winds
-# of the valid ranges and within ~2e-3 on the project's Kaimal winds (ti up to 0.35). A run that
-# misses it by more than BALANCE_TOLERANCE has failed numerically even where every figure is
-# finite: the wind fell to near 0 faster than the rotor could follow, the tip-speed ratio left
-# the C_p fit (whose torque grows like lambda^5 there) and the explicit step broke down.
+# within ~3e-4 of the run's energy scale (energy_balance) on every wind of the valid ranges,
+# including winds that fall to near calm at once (the C_p extension beyond the fit keeps the
+# rotor's torque bounded there). A run that misses it by more than BALANCE_TOLERANCE has failed
+# numerically even where every figure is finite: a plant set outside the model's range in code
+# (a step far too long for the rotor's inertia, say).
 BALANCE_TOLERANCE = 0.01
 E_STAR_MIN_J = 1e-3  # a run whose wind carries less ideal energy has no efficiency (reported 0)
 
@@ -84,8 +84,8 @@ def check_finite(metrics: dict, ke0_J: float | None = None) -> dict:
         if not abs(residual) <= BALANCE_TOLERANCE * scale:
             raise NumericalFailure(
                 f"numerical failure: the energy balance misses by {residual:.4g} J "
-                f"({abs(residual) / scale:.1%} of the run's {scale:.4g} J; the wind fell faster "
-                "than the rotor can follow, or wind or plant outside the model's range?)")
+                f"({abs(residual) / scale:.1%} of the run's {scale:.4g} J; wind or plant outside the "
+                "model's range?)")
     return metrics
 
 

@@ -7,6 +7,7 @@ code and shows each case failing there.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -64,7 +65,6 @@ def test_a_wind_outside_its_range_is_refused(spec, words):
 
 FILES = [
     ("t,u\n0,5\n1,1e6\n", ("line 3", "1e+06 m/s", "0 .. 40 m/s")),
-    ("t,u\n0,20\n10,20\n10.001,0.3\n", ("line 4", "falls from 20 to 0.3 m/s")),
 ]
 
 
@@ -123,22 +123,14 @@ def test_non_finite_figures_are_a_numerical_failure_not_metrics():
     one_line(exc, ("numerical failure", "energy_aero_J is nan"))
 
 
-class _ArrayWind:
-    """A wind given as 1 ms samples: 20 m/s for 10 s, then 3 m/s from one step to the next."""
-
-    spec = "array:instant-drop"
-
-    def sample(self, duration_s: float, dt_s: float) -> np.ndarray:
-        n = round(duration_s / dt_s) + 1
-        return np.where(np.arange(n) * dt_s < 10.0, 20.0, 3.0)
-
-
 def test_a_run_that_breaks_the_energy_balance_is_a_numerical_failure():
-    """Inside 0 .. 40 m/s, but an instant fall with the rotor at speed drives the tip-speed
-    ratio far beyond the C_p fit and the explicit step breaks down: finite but wrong figures
-    (E_aero off by 2.7e4 J), before the fix reported as a result."""
+    """A plant set outside the model's range in code (a rotor 2000 times lighter than nominal
+    at a 10 ms plant step): the explicit step breaks down with finite but wrong figures (the
+    balance misses by 20 %), which are refused, not reported. (The instant wind fall that used
+    to show this now runs: tests/test_wind_files.py.)"""
+    plant = dataclasses.replace(PlantParams().without_noise(), j_r_kg_m2=1e-3, dt_plant_s=1e-2)
     with pytest.raises(SpecError) as exc:
-        Scenario(_ArrayWind(), 20.0, PlantParams().without_noise()).run("kw2")
+        Scenario("step:10", 20.0, plant).run("kw2")
     one_line(exc, ("numerical failure", "energy balance"))
 
 
