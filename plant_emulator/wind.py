@@ -37,15 +37,12 @@ Decisions:
   plant_emulator.wind_checks; docs/wind.md "Valid ranges"): every sample of every wind
   lies within 0 .. WIND_MAX_M_S = 40 m/s; every parameter has its range, and a random wind is
   checked again after generation (a big scale or intensity can leave the range). Anything outside
-  is refused with one line naming the input, its value and the range. The ranges keep the rotor
-  where the plant model holds: a wind that falls to near 0 faster than the rotor can slow down
-  (an instant drop in a file, a 1 ms Kaimal record with high intensity, a Dryden gust driven by
-  noise held for single steps) drives the tip-speed ratio far beyond the C_p fit, whose torque
-  then grows like lambda^5, and the explicit step fails. Hence the sine never goes negative and
-  its omega is bounded, Dryden's noise is held at least 0.1 s with V at most 40 m/s, a file's wind
-  falls at most FILE_MAX_FALL_M_S2, and Kaimal keeps mean 0.5 .. 10 m/s, ti <= 0.35. Near the
-  Kaimal limits a rare record still fails that way; the run's energy-balance check then refuses
-  it (plant_emulator.plant.NumericalFailure) instead of reporting it.
+  is refused with one line naming the input, its value and the range. A wind may fall at any
+  rate: a file's rows are bounded in value only. Where a fall leaves the rotor fast in a nearly
+  calm wind, the tip-speed ratio goes beyond the C_p fit and the model continues with the
+  rotor's lift and blade drag (docs/plant-model.md, "Beyond the fit"). The sine, Dryden and Kaimal
+  bounds date from before that extension, when the fit's lambda^5 torque broke the explicit step
+  there; they are kept as they were measured.
 """
 
 from __future__ import annotations
@@ -65,7 +62,6 @@ from plant_emulator.wind_checks import WIND_MAX_M_S, require, time_grid, within
 
 # ---- valid ranges of the deterministic winds (inclusive; module docstring) --------------------
 SINE_OMEGA_MAX_RAD_S = 10.0            # >= 60 control ticks (10 ms) per period
-FILE_MAX_FALL_M_S2 = 20.0              # a file's wind falls <= 20 m/s per s (the bus's dU_w/dt)
 
 
 class Wind(Protocol):
@@ -248,8 +244,4 @@ def _read_wind_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
         if u[k] > WIND_MAX_M_S:
             raise fail(number, f"wind speed {u[k]:g} m/s is above the model's "
                                f"{WIND_MAX_M_S:g} m/s (valid: 0 .. {WIND_MAX_M_S:g} m/s)")
-        if k and u[k - 1] - u[k] > FILE_MAX_FALL_M_S2 * (t[k] - t[k - 1]):
-            raise fail(number, f"the wind falls from {u[k - 1]:g} to {u[k]:g} m/s in "
-                               f"{t[k] - t[k - 1]:g} s, faster than {FILE_MAX_FALL_M_S2:g} m/s "
-                               "per s (the rotor cannot follow; spread the fall over more time)")
     return t, u

@@ -21,7 +21,7 @@ from controller.policies import SIGMA_RANGE, WEIGHT_MAX, rbf_policy
 from dbc.errors import SpecError
 from learner.simulator import Scenario
 from plant_emulator.params import KNOB_RANGES, P_J, PlantParams
-from plant_emulator.plant import BALANCE_TOLERANCE, NumericalFailure, energy_balance
+from plant_emulator.plant import energy_balance
 from plant_emulator.turbulence import (
     _HIGH_ALT_SIGMA_FT_S,
     DRYDEN_SCALE_RANGE,
@@ -33,15 +33,16 @@ from plant_emulator.turbulence import (
     KAIMAL_TI_RANGE,
     KAIMAL_Z_RANGE_M,
 )
-from plant_emulator.wind import FILE_MAX_FALL_M_S2, SINE_OMEGA_MAX_RAD_S
+from plant_emulator.wind import SINE_OMEGA_MAX_RAD_S
 from plant_emulator.wind_checks import WIND_MAX_M_S
 from tests.conftest import constant_current_policy
 
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")  # issue 14, item 6
 
-# the step, sine, Dryden and file winds of the ranges close the balance to 1e-6 .. 1e-4 of the
-# energy scale; the measured worst is 2.3e-3, a 3 s file falling to calm at the fastest allowed
-# rate at a knob corner. Half the run's own BALANCE_TOLERANCE: these winds never come near it.
+# every wind of the ranges closes the balance to 1e-8 .. 3e-4 of the energy scale (measured
+# worst: 8.5e-5, an instant fall from 20 to 0.3 m/s at a knob corner, tests/test_wind_files.py;
+# 4.2e-5 over 150 random Kaimal runs of 5 s at ti 0.25 .. 0.35). Half the run's own
+# BALANCE_TOLERANCE: these winds never come near it.
 SMOOTH_TOLERANCE = 5e-3
 DRYDEN_H_RANGE_M = (10 * FT_M, 80000 * FT_M)
 PROBS = sorted(_HIGH_ALT_SIGMA_FT_S)
@@ -93,13 +94,11 @@ def kaimal_winds(draw) -> str:
 
 @st.composite
 def file_rows(draw) -> list[tuple[float, float]]:
-    """Rows of a wind file inside the ranges: 0 .. 40 m/s, falls at most FILE_MAX_FALL_M_S2."""
+    """Rows of a wind file inside the range 0 .. 40 m/s, rising or falling at any rate."""
     t, u = draw(within(-1.0, 1.0)), draw(within(0.0, WIND_MAX_M_S))
     rows = [(t, u)]
     for _ in range(draw(st.integers(0, 8))):
-        dt = draw(within(1e-3, 2.0))
-        floor = max(0.0, u - 0.999 * FILE_MAX_FALL_M_S2 * dt)
-        t, u = t + dt, draw(within(floor, WIND_MAX_M_S))
+        t, u = t + draw(within(1e-3, 2.0)), draw(within(0.0, WIND_MAX_M_S))
         rows.append((t, u))
     return rows
 
@@ -144,15 +143,11 @@ def test_inside_the_ranges_file_winds_are_finite_and_balanced(rows, plant, contr
 @FAST
 @given(wind=kaimal_winds(), plant=knobs(), duration=within(2.0, 5.0),
        controller=st.sampled_from(CONTROLLERS))
-def test_inside_the_ranges_kaimal_is_balanced_or_refused_as_a_numerical_failure(
-        wind, plant, duration, controller):
-    """Kaimal's 1 ms record can fall to near 0 within a few steps while the rotor is fast; near
-    the top of its ranges a rare run breaks the model that way (docs/wind.md). Such a run must be
-    refused as a numerical failure, never reported; every reported run closes the balance."""
-    try:
-        assert_sound(wind, plant, duration, controller, BALANCE_TOLERANCE)
-    except NumericalFailure as exc:
-        assert str(exc).startswith("numerical failure: ") and "\n" not in str(exc)
+def test_inside_the_ranges_kaimal_is_finite_and_balanced(wind, plant, duration, controller):
+    """Kaimal's 1 ms record can fall to near 0 within a few steps while the rotor is fast; beyond
+    the C_p fit the rotor's lift and drag keep the step sound (docs/plant-model.md), where the
+    fit's lambda^5 torque used to break a rare run near the top of the ranges."""
+    assert_sound(wind, plant, duration, controller, SMOOTH_TOLERANCE)
 
 
 # ---- just outside: one line naming the input ---------------------------------------------
