@@ -185,9 +185,18 @@ def read_table(path: Path) -> list[dict]:
         with open(path, "r+b") as f:
             f.truncate(data.rfind(b"\n") + 1)
         data = data[:data.rfind(b"\n") + 1]
-    rows = list(csv.DictReader(io.StringIO(data.decode())))
-    if rows and list(rows[0]) != list(COLUMNS):
-        raise SpecError(f"{path}: not a table of bench sweep (its columns differ)")
+    try:
+        reader = csv.DictReader(io.StringIO(data.decode()))
+        if reader.fieldnames is not None and list(reader.fieldnames) != list(COLUMNS):
+            raise SpecError(f"{path}: not a table of bench sweep (its columns differ)")
+        rows = []
+        for row in reader:  # e.g. a second header, written by a second sweep of an old version
+            if None in row or None in row.values() or not row["row"].isdigit():
+                raise SpecError(f"{path}: line {reader.line_num} is not a row of bench sweep; "
+                                "move the table away or give another output folder")
+            rows.append(row)
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise SpecError(f"{path}: not a table of bench sweep ({exc})") from None
     return rows
 
 

@@ -12,10 +12,11 @@ import signal
 import sys
 import tempfile
 from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from bench.commands.output_lock import locked
 from dbc.errors import SpecError
 from plant_emulator.params import PlantParams, check_seed
 
@@ -210,26 +211,30 @@ def _remove(path: Path) -> None:
 
 @contextmanager
 def writing(outputs: Iterable[Output], inputs: Iterable[str | Path] = ()) -> Iterator[None]:
-    """:func:`check_outputs`, then the verb's work; if that work ends in a SpecError (exit
-    status 2), whatever did not exist before is removed again (the outermost missing folder of
-    each output, or the output itself): bad input leaves nothing behind. Interrupts keep what was
-    written (partial results, finished logs)."""
+    """:func:`check_outputs`, then the verb's work, holding each output's lock
+    (:func:`bench.commands.output_lock.locked`: a second process writing it is refused); if that
+    work ends in a SpecError (exit status 2), whatever did not exist before is removed again (the
+    outermost missing folder of each output, or the output itself): bad input leaves nothing
+    behind. Interrupts keep what was written (partial results, finished logs)."""
     outputs = [o for o in outputs if o.path not in (None, "")]
     check_outputs(outputs, inputs)
-    fresh = []
-    for out in outputs:
-        path = Path(os.path.abspath(out.path))
-        top = None
-        while not os.path.lexists(path) and path != path.parent:
-            top, path = path, path.parent
-        if top is not None:
-            fresh.append(top)
-    try:
-        yield
-    except SpecError:
-        for path in fresh:
-            _remove(path)
-        raise
+    with ExitStack() as locks:
+        for out in outputs:  # one writer per output (another process: one line, exit 2)
+            locks.enter_context(locked(out.option, out.path))
+        fresh = []
+        for out in outputs:
+            path = Path(os.path.abspath(out.path))
+            top = None
+            while not os.path.lexists(path) and path != path.parent:
+                top, path = path, path.parent
+            if top is not None:
+                fresh.append(top)
+        try:
+            yield
+        except SpecError:
+            for path in fresh:
+                _remove(path)
+            raise
 
 
 # ---- SIGTERM is Ctrl-C: the same clean stop, exit status 143 -------------------------------------
