@@ -3,12 +3,18 @@ and a resumed sweep never reads a table it cannot parse as its own."""
 
 from __future__ import annotations
 
+import json
+import re
+import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
 
+from dbc.mcap_reader import file_status
 from tests.conftest import run_cli
 
 HOLD = ("import sys\n"
@@ -88,3 +94,57 @@ def test_a_sweep_table_with_a_second_header_is_one_line_on_resume(tmp_path, caps
     assert status == 2 and len(err.splitlines()) == 1, err
     assert "line 3 is not a row of bench sweep" in err
     assert table.read_bytes() == before
+
+
+SIGNAL_PAIRS = [(signal.SIGINT, signal.SIGINT, 0.05), (signal.SIGTERM, signal.SIGTERM, 0.1),
+                (signal.SIGTERM, signal.SIGINT, 0.2)]
+
+
+@pytest.mark.parametrize("first, second, gap_s", SIGNAL_PAIRS)
+def test_two_signals_during_bench_run_keep_the_log_and_the_result(tmp_path, plant_ticking,
+                                                                  first, second, gap_s):
+    """A second signal 50-200 ms after the first (Ctrl-C twice, `timeout` then Ctrl-C) does not
+    cut the clean stop short: the MCAP has its summary and footer, the JSON says interrupted."""
+    log = tmp_path / "run.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "bench", "run", "--wind", "step:10",
+                             "--controller", "kw2", "--duration", "600", "--log", str(log),
+                             "--json", "--interface", "virtual"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)  # no SIGINT ignored from this shell
+    plant_ticking(log, proc)
+    proc.send_signal(first)
+    time.sleep(gap_s)
+    proc.send_signal(second)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == (143 if first == signal.SIGTERM else 130), err
+    assert "Traceback" not in err
+    doc = json.loads(out)
+    assert doc["interrupted"] is True and 0 < doc["ticks"] < 60_000
+    assert file_status(log).complete
+
+
+@pytest.mark.parametrize("first, second, gap_s", SIGNAL_PAIRS[:1] + SIGNAL_PAIRS[2:])
+def test_two_signals_during_bench_soak_keep_the_summary(tmp_path, first, second, gap_s):
+    out = tmp_path / "soak"
+    proc = subprocess.Popen([sys.executable, "-m", "bench", "soak", "--hours", "1",
+                             "--controller", "kw2", "--interface", "virtual", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    chunks: list[str] = []
+    reader = threading.Thread(target=lambda: chunks.extend(iter(lambda: proc.stderr.read(1), "")),
+                              daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 300
+    while (max(map(int, re.findall(r"\| (\d+)/\d+", "".join(chunks))), default=0) == 0
+           and time.monotonic() < deadline and proc.poll() is None):
+        time.sleep(0.1)  # the soak's progress bar: simulated seconds have passed on the bus
+    proc.send_signal(first)
+    time.sleep(gap_s)
+    proc.send_signal(second)
+    proc.wait(180)
+    reader.join(10)
+    err = "".join(chunks)
+    assert proc.returncode == (143 if first == signal.SIGTERM else 130), err
+    assert "Traceback" not in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True

@@ -242,33 +242,47 @@ def writing(outputs: Iterable[Output], inputs: Iterable[str | Path] = ()) -> Ite
 EXIT_INTERRUPTED = 130   # SIGINT (Ctrl-C)
 EXIT_TERMINATED = 143    # SIGTERM (what `timeout` and CI runners send): 128 + 15
 
-_interrupt = {"status": EXIT_INTERRUPTED, "pid": None}
+_interrupt = {"status": EXIT_INTERRUPTED, "pid": None, "stopping": False}
 
 
-def _on_sigterm(signum, frame) -> None:
-    if os.getpid() != _interrupt["pid"]:  # a forked worker: die as SIGTERM means
+def _on_signal(signum, frame) -> None:
+    if os.getpid() != _interrupt["pid"]:  # a forked worker: as without the handler
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         os.kill(os.getpid(), signal.SIGTERM)
         return
-    _interrupt["status"] = EXIT_TERMINATED
-    raise KeyboardInterrupt("SIGTERM")
+    if _interrupt["stopping"]:  # a second signal: the clean stop of the first goes on
+        return
+    _interrupt["stopping"] = True
+    if signum == signal.SIGTERM:
+        _interrupt["status"] = EXIT_TERMINATED
+    raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 @contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """While inside: SIGTERM raises KeyboardInterrupt in the main thread, so every verb stops as
     on Ctrl-C (bench run finishes its MCAP and prints its metrics); :func:`interrupt_status` is
-    then 143 instead of 130. Forked workers that inherit the handler die as before."""
-    _interrupt.update(status=EXIT_INTERRUPTED, pid=os.getpid())
+    then 143 instead of 130. Only the first SIGINT or SIGTERM raises: later ones are ignored
+    while the verb stops cleanly, so a second Ctrl-C cannot cut a log's summary off. Forked
+    workers that inherit the handler behave as without it."""
+    _interrupt.update(status=EXIT_INTERRUPTED, pid=os.getpid(), stopping=False)
+    # SIGINT stays ignored where the shell ignores it (a background job of a non-interactive one)
+    signals = [signal.SIGTERM] + [signal.SIGINT] * (signal.getsignal(signal.SIGINT)
+                                                    is not signal.SIG_IGN)
     try:
-        previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    except ValueError:  # not the main thread: leave SIGTERM alone
+        previous = {sig: signal.signal(sig, _on_signal) for sig in signals}
+    except ValueError:  # not the main thread: leave the signals alone
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            # after a real signal the process is on its way out: a late second one is ignored
+            # until it exits, not let through to cut off its last writes
+            signal.signal(sig, signal.SIG_IGN if _interrupt["stopping"] else handler)
 
 
 def interrupt_status() -> int:
