@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from bench.orchestration.nodes import run_scenario
 from bench.orchestration.probe import probe_bus
+from bench.orchestration.result import rel_diff
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from controller.thetas import shipped_theta_path
@@ -39,6 +40,10 @@ class MainReport:
     summary_json: Path
     png: Path
     logs: dict[str, list[str]]
+
+
+def _shown(rel: float | None) -> str:
+    return "n/a (the offline energy is 0 J)" if rel is None else f"{rel:+.1e}"
 
 
 def learned_controller() -> str:
@@ -139,7 +144,8 @@ def main_job(out: Path, wind: str, duration_s: float, seed: int) -> MainReport:
             if m["interrupted"]:
                 raise KeyboardInterrupt
             offline = scenario.run(controller).metrics
-            m["offline_energy_elec_rel_diff"] = (m["energy_elec_J"] / offline["energy_elec_J"] - 1)
+            m["offline_energy_elec_rel_diff"] = rel_diff(m["energy_elec_J"],
+                                                         offline["energy_elec_J"])
             logs[controller] = m["log"]
         else:
             m = scenario.run(controller).metrics
@@ -149,8 +155,9 @@ def main_job(out: Path, wind: str, duration_s: float, seed: int) -> MainReport:
     keep = {k: {kk: vv for kk, vv in v.items() if kk != "nodes"} for k, v in rows.items()}
     (out / "summary.json").write_text(json.dumps(
         {"wind": wind, "duration_s": duration_s, "seed": seed,
-         "bus": bus.as_json(), "runs": keep}, indent=2, default=float))
-    fidelity = "; ".join(f"{c}: bus vs offline E_elec {rows[f'{c} (bus)']['offline_energy_elec_rel_diff']:+.1e}"
+         "bus": bus.as_json(), "runs": keep}, indent=2, default=float, allow_nan=False))
+    fidelity = "; ".join(f"{c}: bus vs offline E_elec "
+                         + _shown(rows[f"{c} (bus)"]["offline_energy_elec_rel_diff"])
                          for c in on_bus)
     (out / "summary.md").write_text(
         f"# {wind}, {duration_s:g} s, noise seed {seed}, bus {bus.describe()}\n\n"

@@ -79,6 +79,7 @@ import math
 import time
 
 from bench.orchestration.nodes import run_scenario
+from bench.orchestration.result import rel_diff
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from bench.soak_faults import command_accounting, fault_plan, fault_recovery
@@ -155,7 +156,7 @@ def soak(hours: float, bus, wind: str = "dryden:seed=1", controller: str = "rlmc
         "fd_growth": largest(growth, "fd_growth"),
         "commands_lost": commands["commands_lost"],
         "commands_double_applied": commands["commands_double_applied"],
-        "energy_rel_diff_vs_offline": (result["energy_elec_J"] / offline["energy_elec_J"] - 1.0
+        "energy_rel_diff_vs_offline": (rel_diff(result["energy_elec_J"], offline["energy_elec_J"])
                                        if complete else None),
         "faults_injected": result["faults_injected"],
         "faults_recovered": fault_recovery(result, plan),

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -148,3 +149,29 @@ def test_two_signals_during_bench_soak_keep_the_summary(tmp_path, first, second,
     assert "Traceback" not in err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True
+
+
+def strict_json(path: Path) -> dict:
+    """JSON without NaN or Infinity (which json.loads accepts by default)."""
+    def refuse(constant: str):
+        raise AssertionError(f"{path} holds {constant}")
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+@pytest.mark.parametrize("argv", [
+    ["soak", "--hours", "0.001", "--interface", "virtual"],
+    ["main", "--duration", "3"],
+])
+def test_a_run_too_short_for_energy_writes_strict_json_and_no_warning(argv, tmp_path, capsys):
+    """3.6 s of soak or 3 s of the main job: the rlmcmc rotor is still spinning up, E_elec is 0 J
+    on the bus and offline; the bus-vs-offline figure is 0, not NaN, and numpy says nothing."""
+    out = tmp_path / "out"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        status, stdout, err = run_cli([*argv, "--out", str(out)], capsys)
+    assert status == 0, err
+    doc = strict_json(out / "summary.json")
+    rels = ([doc["energy_rel_diff_vs_offline"]] if "energy_rel_diff_vs_offline" in doc else
+            [r["offline_energy_elec_rel_diff"] for k, r in doc["runs"].items() if "(bus)" in k])
+    assert rels and all(r == 0.0 for r in rels)
+    assert "RuntimeWarning" not in err and "nan" not in stdout.lower()
