@@ -39,7 +39,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from bench.field_heldout import HeldOut
+from bench.field_heldout import HeldOut, check_heldout_s
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from bench.push import push
@@ -146,7 +146,7 @@ def check_field(cfg: FieldConfig) -> Plan:
     if cfg.rounds < 1:
         raise SpecError(f"--rounds must be >= 1, got {cfg.rounds}")
     check_duration(cfg.round_s, "--round-minutes")
-    check_duration(cfg.heldout_s, "--heldout-duration")
+    check_heldout_s(cfg.heldout_s, "--heldout-duration")
     if abs(cfg.window_s / DT_TICK_S - round(cfg.window_s / DT_TICK_S)) > 1e-6:
         raise SpecError("--window must be a whole number of 10 ms control ticks")
     if cfg.window_s > cfg.round_s:

@@ -11,8 +11,23 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from dbc.errors import SpecError
 from learner.simulator import Scenario
-from plant_emulator.params import PlantParams
+from plant_emulator.params import PlantParams, check_duration
+
+# a held-out run starts the rotor from rest: on the default held-out wind the shipped rlmcmc
+# draws no current in its first 5 s, so a shorter run has nothing to score (docs/cli.md)
+HELDOUT_MIN_S = 10.0
+
+
+def check_heldout_s(value: float, what: str) -> float:
+    """``value`` [s] if it is a held-out duration that can be scored (at least HELDOUT_MIN_S and
+    within the memory check), else SpecError naming ``what``."""
+    value = check_duration(value, what)
+    if value < HELDOUT_MIN_S:
+        raise SpecError(f"{what} must be >= {HELDOUT_MIN_S:g} s: a held-out run starts from "
+                        f"rest and {value:g} s is all spin-up, nothing to score")
+    return value
 
 
 def energy_row(metrics: dict) -> dict:

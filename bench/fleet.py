@@ -29,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from bench.orchestration.result import rel_diff
 from dbc.errors import SpecError
 from learner.engine import Engine, LocalPool, using
 from learner.twin import Twin
@@ -120,9 +121,11 @@ def heldout(cfg: FleetConfig, new_theta: str, twin_file: str, truth: dict | None
             scenario = Scenario(wind, cfg.heldout_s, plant, seed=cfg.seed)
             for c, spec in controllers.items():
                 energy[c] += float(scenario.run(spec).metrics["energy_elec_J"])
-        out[name] = {"energy_J": energy, "gain_vs_old": energy["new"] / energy["old"] - 1.0,
-                     "gain_vs_kw2": energy["new"] / energy["kw2"] - 1.0,
-                     "gain_vs_kw2_twin": energy["new"] / energy["kw2_twin"] - 1.0}
+        # a gain against 0 J (a wind below cut-in) is null, never an exception after the theta
+        # was written (the report must not contradict the files)
+        out[name] = {"energy_J": energy, "gain_vs_old": rel_diff(energy["new"], energy["old"]),
+                     "gain_vs_kw2": rel_diff(energy["new"], energy["kw2"]),
+                     "gain_vs_kw2_twin": rel_diff(energy["new"], energy["kw2_twin"])}
     return out
 
 

@@ -18,6 +18,11 @@ import numpy as np
 KNOBS = ("tsr_scale", "cp_amp", "friction", "inertia")
 
 
+def percent(gain: float | None) -> str:
+    """A held-out gain as +x.xx %, or "n/a" where it has no reference energy (null)."""
+    return "n/a (0 J reference)" if gain is None else f"{gain:+.2%}"
+
+
 def judged_on(row: dict) -> str:
     """Which plant a turbine's held-out gains are read on: the truth if known, else the twin."""
     return "truth" if "truth" in row["heldout"] else "twin"
@@ -59,8 +64,8 @@ def markdown(report: dict) -> str:
         lines.append(f"| {row['name']} | {row['status']} | "
                      + " | ".join(_knob(row, k) for k in KNOBS)
                      + f" | {row['windows_used']} | {g['log_J_input']:.6g} -> "
-                       f"{g['log_J_candidate']:.6g} | {on} | {s['gain_vs_old']:+.2%} | "
-                       f"{s['gain_vs_kw2']:+.2%} | {s['gain_vs_kw2_twin']:+.2%} | "
+                       f"{g['log_J_candidate']:.6g} | {on} | {percent(s['gain_vs_old'])} | "
+                       f"{percent(s['gain_vs_kw2'])} | {percent(s['gain_vs_kw2_twin'])} | "
                        f"{row['theta']} (v{row['version']}) |")
     lines += ["", "Push a theta: `bench push --theta OUT/<turbine>/theta.json --interface "
               "socketcan --channel vcan0 --key-file KEY` (docs/cli.md).", "",
@@ -99,8 +104,8 @@ def figure(report: dict) -> bytes:
             bottom.text(i, 0, "skipped", ha="center", va="bottom", fontsize=7, color="tab:red")
     for j, (key, label) in enumerate((("gain_vs_old", "new / old theta"),
                                       ("gain_vs_kw2", "new theta / kw2"))):
-        vals = [100 * r["heldout"][judged_on(r)][key] if r["status"] != "skipped" else 0.0
-                for r in rows]
+        vals = [100 * (r["heldout"][judged_on(r)][key] or 0.0) if r["status"] != "skipped"
+                else 0.0 for r in rows]
         bottom.bar(x + (j - 0.5) * 0.38, vals, width=0.38, label=label, color=f"C{j + 4}")
     bottom.axhline(0.0, color="k", lw=0.5)
     bottom.set_xticks(x, names, fontsize=8)

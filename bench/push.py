@@ -76,10 +76,17 @@ def load_block(theta_path: str | Path) -> tuple:
 
 
 def check_bus(bus: BusConfig, channel_given: bool) -> None:
-    """SpecError for a bus no controller can hear: a `virtual` channel private to this run."""
-    if bus.interface == "virtual" and (bus.source == "fallback" or not channel_given):
+    """SpecError for a bus no controller can hear: a `virtual` channel private to this run, or
+    one no node of this process listens on (checked before a freshness value is spent)."""
+    if bus.interface != "virtual":
+        return
+    # python-can's registry of the virtual channels open in this process and their receivers
+    from can.interfaces.virtual import channels
+
+    if bus.source == "fallback" or not channel_given or not channels.get(bus.channel):
         raise SpecError("no bus to push to: the 'virtual' bus reaches only nodes of this process "
-                        "(give --interface socketcan --channel vcan0, or another adapter)")
+                        "and none listens on it (give --interface socketcan --channel vcan0, "
+                        "or another adapter)")
 
 
 def push(theta_path: str | Path, bus: BusConfig, key_file: str | None,

@@ -175,3 +175,44 @@ def test_a_run_too_short_for_energy_writes_strict_json_and_no_warning(argv, tmp_
             [r["offline_energy_elec_rel_diff"] for k, r in doc["runs"].items() if "(bus)" in k])
     assert rels and all(r == 0.0 for r in rels)
     assert "RuntimeWarning" not in err and "nan" not in stdout.lower()
+
+
+@pytest.mark.parametrize("verb", ["fleet", "field"])
+def test_a_heldout_too_short_to_score_is_refused_up_front(verb, tmp_path, capsys):
+    """`--heldout-duration 5` is all spin-up from rest (the shipped rlmcmc draws no current in
+    it): refused before any work, one line, exit 2; nothing written."""
+    (tmp_path / "logs").mkdir()
+    (tmp_path / "logs" / "a.mcap").write_bytes(b"")
+    argv = (["fleet", "relearn", str(tmp_path / "logs"), "--out", str(tmp_path / "out"),
+             "--heldout-duration", "5"] if verb == "fleet" else
+            ["field", "--plant", "tsr_scale=1.15", "--out", str(tmp_path / "out"),
+             "--heldout-duration", "5"])
+    status, _, err = run_cli(argv, capsys)
+    assert status == 2 and len(err.splitlines()) == 1, err
+    assert "--heldout-duration must be >= 10 s" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_gain_against_no_energy_is_null_not_a_skip():
+    from bench.fleet_report import percent
+    from bench.orchestration.result import rel_diff
+
+    assert rel_diff(0.0, 0.0) == 0.0 and rel_diff(5.0, 0.0) is None
+    assert rel_diff(1.01, 1.0) == pytest.approx(0.01)
+    assert percent(None) == "n/a (0 J reference)" and percent(0.0123) == "+1.23%"
+
+
+def test_push_onto_a_virtual_channel_nobody_hears_is_refused(tmp_path, capsys):
+    """`bench push --interface virtual --channel X` with no node of this process on X: it used to
+    send "15 of 15 frames" into the void and spend a freshness value."""
+    theta = tmp_path / "t.json"
+    theta.write_text(json.dumps({"policy": "rbf-paper", "theta": [1.0] * 12, "version": 3}))
+    key = tmp_path / "k"
+    key.write_bytes(bytes(range(32)))
+    key.chmod(0o600)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    status, out, err = run_cli(["push", "--theta", str(theta), "--interface", "virtual",
+                                "--channel", "nobody-listens", "--key-file", str(key)], capsys)
+    assert status == 2 and len(err.splitlines()) == 1, err
+    assert "none listens on it" in err and out == ""
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # no freshness file written

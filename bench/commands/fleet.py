@@ -122,14 +122,16 @@ def run_relearn(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
+    from bench.field_heldout import check_heldout_s
     from bench.fleet import HELDOUT_WINDS, FleetConfig, relearn_fleet, turbine_folders
-    from bench.fleet_report import judged_on, write_report
+    from bench.fleet_report import judged_on, percent, write_report
     from learner.engine import LocalPool
     from learner.relearn import load_input_theta
     from learner.train import check_mh_settings
     from plant_emulator.wind import parse_wind
 
     check_mh_settings(args.iterations, args.chains, None)
+    check_heldout_s(args.heldout_duration, "--heldout-duration")
     turbines = turbine_folders(args.dirs)
     load_input_theta(args.theta)
     winds = tuple(args.heldout_wind or HELDOUT_WINDS)
@@ -168,8 +170,8 @@ def run_relearn(args: argparse.Namespace) -> int:
             s = row["heldout"][judged_on(row)]
             print(f"fleet relearn: {row['name']}: {row['status']}, twin "
                   + ", ".join(f"{k} {v:.4g}" for k, v in row["knobs"].items())
-                  + f"; held-out ({judged_on(row)}) vs old {s['gain_vs_old']:+.2%}, vs kw2 "
-                    f"{s['gain_vs_kw2']:+.2%}; {row['theta']}")
+                  + f"; held-out ({judged_on(row)}) vs old {percent(s['gain_vs_old'])}, vs kw2 "
+                    f"{percent(s['gain_vs_kw2'])}; {row['theta']}")
         print(f"fleet relearn: {report['relearned']} relearned, {report['kept']} kept, "
               f"{report['skipped']} skipped; report {out / 'report.md'}")
     return 0 if report["relearned"] + report["kept"] else 1
