@@ -1,54 +1,13 @@
 """The oracle: dynamic programming over rotor speed with the whole wind known in advance.
 
-controllers-and-learning.md: the upper bound every efficiency table is divided by. The plant has
-one slow state, the rotor speed omega_r; the DP maximises E_elec + ke_end (ke_end = 0.5 J
-omega_end^2) over the I_L_ref held in each 10 ms control tick.
-
-The backward pass is :func:`controller.dp.backward_pass`, the kernel the MPC controller
-(controller/mpc.py) re-solves over a short forecast horizon. Model inside the DP (the plant's own
-kernels of :mod:`plant_emulator.kernels`, not a re-write):
-
-- state: omega_r on a grid 0, d_omega, ..., omega_top (omega_top covers the runaway speed of the
-  strongest wind, where C_p < 0 stops any further acceleration) times the overspeed-protection
-  flag; the value function is linear in omega between nodes;
-- decision: I_L_ref on a grid over [0, I_max], held for the tick;
-- transition: J domega/dt = T_w - b omega - K_t I with the current treated as instantaneous,
-  I = min(I_L_ref, I_sc(omega)) (the R_L >= 0 clamp), integrated with ``substeps`` Heun (RK2)
-  steps per tick on the plant's 1 ms wind (linear between samples); the stage reward is the
-  integral of V_L I over the tick by the same rule;
-- protection, as the emulator does it: at the start of every sub-step omega > omega_trip forces
-  I_L_ref = I_max until omega < omega_reset (so the flag is a second DP state; with the flag set
-  there is nothing to decide);
-- terminal value 0.5 J omega^2, either flag.
-
-The backward pass gives V[k, omega] and the argmax I_L_ref at every node with the flag clear,
-the time-indexed feedback table of :data:`controller.kernels.KIND_TABLE` (nodes 0 .. omega_trip;
-above it the protection overrides the command). The closed-loop simulator follows that table at
-the measured omega with the real plant (5 ms current lag, 1 ms plant step, the 1 mA command quantum),
-so reported oracle figures are the real plant's. Measured (noise off): the closed loop gets the
-DP's value within 3e-5 on the paper's 150 s winds and 5e-5 on 600 s Dryden/Kaimal winds, so the
-table needs no lag correction.
-
-Defaults, measured when written (tests/test_oracle.py holds the checks):
-
-- grids 0.1 rad/s x 0.25 A (the spec's reference): halving both changes the DP's value by
-  ~1e-4; even 0.4 rad/s x 1 A is within 5e-4.
-- ONE Heun step per tick (two evaluations of the plant physics, at the tick's start and end):
-  on step, sine and Dryden winds 1, 2 and 4 sub-steps agree to 1e-7. On gusty Kaimal winds,
-  whose 1 ms samples move ~0.17 m/s rms off a straight line within a tick, more sub-steps raise
-  the DP's own value by up to 0.1 % (10 sub-steps use every sample) but change the closed
-  loop following the table by < 1e-6, for 2-10x the time; pass ``substeps`` to have them.
-- time (one core): about 2.5 s per 150 s of wind and 10-16 s per 600 s (the latter measured on a
-  loaded machine); the first call compiles for ~10 s (cached on disk afterwards).
-- memory: the float32 table holds n_ticks x 401 values (96 MB for 600 s); the policy's float64
-  copy 192 MB; beyond TABLE_BUDGET_BYTES (~620 s of wind) the policy keeps every 2nd (3rd, ...)
-  omega node, which changed the closed loop by < 1e-5 where tried.
-
-Speed: for each node all candidate currents advance together in loops numba vectorises (the
-packed parameters go in as a tuple so that the compiler knows they do not alias the work arrays;
-the first stage of each node's first sub-step is cached, and the I_sc clamp is skipped where
-I_sc >= I_max for every candidate, both exact).
-"""
+The upper bound every efficiency table is divided by (docs/learning.md "The evaluation
+protocol"). :func:`solve_oracle` runs :func:`controller.dp.backward_pass` (the MPC's kernel) on
+the plant's own kernels over the 1 ms wind [m/s], maximising E_elec + 0.5 J omega_end^2 [J] over
+the I_L_ref [A] held in each 10 ms tick, on grids of rad/s x A; :meth:`OracleSolution.policy`
+is the time-indexed feedback table (:data:`controller.kernels.KIND_TABLE`), thinned beyond
+TABLE_BUDGET_BYTES. Bad input (wind not at the plant step or non-finite, bad grids, a peak wind
+beyond the grid, a numerical failure) raises SpecError. The DP's model, its measured defaults
+and speed: docs/learning.md "Decisions", "The oracle"."""
 
 from __future__ import annotations
 

@@ -1,47 +1,14 @@
 """The digital twin: the plant's variation knobs identified from logged runs (field relearning's
 plant model; docs/learning.md "Identifying the twin" has the measured accuracy and speed).
 
-A log holds, every 10 ms tick, the anemometer U_w, the rotor speed omega_r and the realised load
-current I_L. The knobs that aging and manufacture change (docs/plant-model.md "Variation knobs":
-inertia, friction, cp_amp, tsr_scale) are estimated by an output-error fit of the plant's own rotor
-model to the logged rotor speed:
-
-- Model: :func:`plant_emulator.rotor.rotor_segments`, the rotor equation
-  J_r domega/dt = T_w(omega, U; cp_amp, tsr_scale) - b_fr friction omega - K_t I as the plant's
-  kernels evaluate it (same C_q kernel, midpoint rule and 1 ms step), driven by the logged
-  current (held over its tick) and the window's denoised wind (learner.logwindows: a FileWind at
-  the 1 ms plant step). Every other parameter is the base (nominal) PlantParams'.
-- Multiple shooting: each window is cut into segments of ``segment_s`` (default 5 s); each
-  segment restarts from the logged omega_r, so the error of the reconstructed wind does not
-  accumulate over a window. The logged start is noisy (0.05 rad/s), so each segment's start
-  speed is a nuisance parameter, projected out in closed form along the start-speed sensitivity
-  the kernel returns (variable projection, Kaufman's Jacobian); before each least-squares round
-  the segments restart from their fitted start speeds, so the projection's shift is ~0 there
-  and the fit converges to the joint optimum.
-- Residual: simulated minus logged omega_r at every tick of every segment. Solver:
-  scipy.optimize.least_squares (trf, bounded by KNOB_RANGES) with the kernel's exact Jacobian
-  (the tangent of the midpoint step, computed in the same pass as the residual), from the
-  nominal knobs; a pre-fit on every 4th window first, so most iterations are cheap.
-- Anemometer noise in the wind (errors in variables): the reconstructed wind still carries the
-  sensor noise where the wind's own spectrum dominates it, and a fit on a noisy input is biased
-  (towards a rotor that reacts less to the wind: inertia up; up to 2 % on 30 min of Dryden wind
-  at tsr_scale 0.8). SIMEX corrects it: refits with extra noise of variance lam sd^2 on the
-  readings, through the windows' own wind filter (learner.windnoise), lam = 1, 2, two draws each,
-  one Gauss-Newton step each from the optimum; the estimates' slope in lam is extrapolated to
-  lam = -1 (no noise).
-- Uncertainty: the Jacobian J at the optimum gives the iid covariance sigma^2 (J^T J)^-1,
-  sigma^2 = sum r^2 / (ticks - knobs - segments). The residuals are not white (a wind error
-  drives the rotor for seconds), so that covariance is ~5x too optimistic (measured); the fit's
-  standard error is the larger of it and the cluster-robust (sandwich) one with segments as
-  clusters, (J^T J)^-1 (sum_g J_g^T r_g r_g^T J_g) (J^T J)^-1 G / (G - 1), which allows any
-  correlation inside a segment (with windows as clusters it is the same within a few per cent);
-  the reported SE adds the SIMEX slope's SE in quadrature. Every variant is kept in Twin.fit.
-- The knobs in a bench log's metadata (``bench`` record, ``plant``) are never read by the fit;
-  :func:`logged_truth` reads them separately, so a report can compare (Twin.truth).
-
-The result is a :class:`Twin` (to_json / from_json: a TWIN file) whose :meth:`Twin.plant_params`
-is the PlantParams a relearning rolls out instead of the nominal plant.
-"""
+:func:`identify` fits inertia, friction, cp_amp and tsr_scale (docs/plant-model.md "Variation
+knobs", bounded by KNOB_RANGES) to the logged rotor speed [rad/s] of every window, given the
+logged load current [A] and the denoised wind [m/s]: an output-error, multiple-shooting
+least-squares fit of :func:`plant_emulator.rotor.rotor_segments` (segments of ``segment_s`` [s]),
+corrected for the anemometer noise by SIMEX, with cluster-robust standard errors. It returns a
+:class:`learner.twin.Twin` (a TWIN file); the knobs in a log's metadata are never read by the
+fit (:func:`learner.twin.logged_truth`). No usable window raises SpecError. The method's
+decisions: docs/learning.md "Decisions", "Identifying the twin"."""
 
 from __future__ import annotations
 

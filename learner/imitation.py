@@ -1,20 +1,12 @@
 """The start of training stage S4: the rich RBF fitted to the causal MPC's feedback law
 (docs/learning.md, "Capturing the gusts: stage S4").
 
-Under persistence (the MPC's default forecast) the MPC's command right after a re-plan depends
-on two numbers only, the filtered U_w and the measured omega_r: it is the first feedback row of
-the DP solved on the wind held at U_w (controller/mpc_kernel.py ``plan``). Tabulated over
-U_w = LAW_U_M_S and the MPC's own omega grid it is a static law I_mpc(U_w, omega_r) [A], close
-to a high-gain speed tracker clip(g(U_w) (omega_r - omega_0(U_w)), 0, I_max).
-
-The rich RBF (one weight per node and input, controller/kernels.py ``rbf_output``) with only its
-U_w and omega_r inputs active is additive, F = b + f_U(U_w) + f_omega(omega_r), and can follow
-that law; the paper's RBF (one weight per node, shared by all inputs) cannot, since f_U and
-f_omega would need opposite signs. The 14 free values (sigma of U_w and of omega_r, 6 weights
-each) are fitted by scipy.optimize.least_squares to clip(F, 0, I_max) - I_mpc, weighted by how
-often the MPC's own rollouts on the stage's training winds visit each (U_w, omega_r) cell; the
-other inputs' weights are 0 and their widths those of ``base`` (the MH chains may use them).
-"""
+:func:`mpc_law` tabulates the MPC's first command after a re-plan under persistence as a static
+law I_mpc(U_w [m/s], omega_r [rad/s]) [A]; :func:`visit_weights` weights its cells by how often
+the MPC's rollouts on the stage's training winds visit them; :func:`fit_law` fits the rich RBF's
+U_w and omega_r widths and weights to it (scipy least squares) and :func:`imitation_theta`
+returns that theta (the other inputs' weights 0); :func:`law_figure` plots both. Why the rich RBF
+and not the paper's: docs/learning.md "Decisions", "Stage S4's start"."""
 
 from __future__ import annotations
 

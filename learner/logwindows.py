@@ -1,39 +1,13 @@
 """Training windows from recorder logs (bench/recorder.py): ticks, plant modes, the wind seen.
 
-A logged run becomes windows of ``window_s`` seconds of SIMULATED time, each a training scenario
-for :class:`learner.reward.RolloutTarget`: the wind the turbine saw, and the rotor speed and
-load current it had when the window began.
-
-Decisions:
-
-- Time axis: the plant's tick counter (tick k = k * 10 ms of simulated time), never log time
-  (the wall clock: lockstep runs ~35x faster than real time). PlantMeasA/B carry only the low 16
-  bits of their tick; the full tick is that of the next PlantStatus in log order (sent after both
-  measurement frames of its tick) minus the 16-bit difference, so runs longer than 655 s, rotated
-  parts and lost status frames unwrap correctly.
-- Runs: each ``--log`` path stands for its rotated set (run.mcap, run-001.mcap, ... that name
-  run.mcap as their first file in their ``recorder`` metadata); the files of one run share one
-  tick axis; a path given twice (or also reached through its set) is read once. A file cut short
-  by a killed recorder is read up to its last chunk.
-- Windows: a fixed grid of ``window_s`` from the run's first logged tick, [t0 + jN, t0 + (j+1)N).
-  A window is used only if every tick has a PlantMeasA and a PlantStatus, no tick has PlantMode
-  SAFE_LAW or PROTECTION, and no fault bit (overspeed, overvoltage) latches inside it; the others
-  are skipped with their reasons counted, and the tail shorter than one window is unused.
-- Wind: the logged U_w is the anemometer reading, true wind + N(0, sd) + the 0.01 m/s quantum
-  (docs/plant-model.md: sd = 0.2 m/s; 0 when the log's metadata says noise off), every 10 ms.
-  Training rollouts add their own sensor noise, so it is removed first (:func:`denoise_wind`,
-  default ``spectral``: the noise's power is subtracted from the Welch spectrum, the wind's own
-  gust spectrum kept), per contiguous stretch of ticks, then linearly interpolated to the 1 ms
-  plant step (a :class:`~plant_emulator.wind.FileWind` per window, times relative to its start).
-  Measured against the true wind at the ticks (300 s, sensor noise on, 2 Dryden and 5 Kaimal
-  training winds): RMS error 0.04 m/s on Dryden, 0.14-0.18 m/s on Kaimal with ti 0.2-0.35 (the
-  raw readings: 0.20), the wind's SD kept within 0.2 % (``wiener``: 0.02 and 0.13-0.18 m/s, SD
-  up to 0.8 % low). rlmcmc's E_elec on the reconstruction is within 0.02 % of that on the true
-  wind on Dryden, within 0.2 % on ti <= 0.3 and 1.2 % on ti = 0.35 (turbulence above 50 Hz,
-  which a 10 ms log cannot hold: the synthetic Kaimal wind has it up to the 1 ms plant step).
-- Start state: each window's rollout starts from the logged Omega_r and I_L of its first tick
-  (clipped at 0), not from standstill, so a window cut from mid-run is not a start-up.
-"""
+:func:`group_logs` finds each run's rotated files, :func:`read_run` reads a run into per-tick
+arrays (:class:`LoggedRun`), :func:`cut_windows` cuts it into windows of ``window_s`` [s] of
+SIMULATED time (:class:`Window`: a training scenario for :class:`learner.reward.RolloutTarget`,
+the denoised wind [m/s] as a 1 ms FileWind and the logged start omega_r [rad/s] and I_L [A]),
+counting the skipped ones by reason; :func:`denoise_wind` removes the anemometer noise. A log
+without decoded PlantMeasA or PlantStatus frames, or a file that is no MCAP log, raises
+SpecError. The time axis, windows, wind and start state: docs/learning.md "Decisions", "Log
+windows"."""
 
 from __future__ import annotations
 
@@ -340,7 +314,7 @@ def _stretches(present: np.ndarray) -> list[tuple[int, int]]:
 
 def cut_windows(run: LoggedRun, run_index: int, window_s: float,
                 smoothing: str = "spectral") -> RunWindows:
-    """Cut a run into windows of window_s [s] of simulated time (decisions in the module doc)."""
+    """Cut a run into windows of window_s [s] of simulated time (docs/learning.md "Log windows")."""
 
     n_win = round(window_s / DT_TICK_S)
     quantum = PlantParams().quant.u_w_m_s

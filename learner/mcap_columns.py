@@ -1,24 +1,11 @@
 """The decoded channels of a complete MCAP log read as columns, through its chunk and message
 indexes (learner.logwindows.read_run's fast path; docs/learning.md "Relearning on the twin").
 
-dbc.mcap_reader yields one message at a time through mcap's reader, which parses every record of
-every chunk (the raw frames and the commands too) and merges the chunks by log time in a Python
-heap: 40-140 s of a 3-minute relearning budget for a 30-minute log. A training log needs only a
-few decoded channels, in bulk, so here, for a file with a summary (dbc.mcap_format's logs, written
-by bench/recorder.py):
-
-- the summary's chunk indexes (mcap's reader) name each chunk and, per channel, its message index;
-- a message index (MCAP spec: opcode 0x07, channel id, then (log_time, offset) pairs) is read as
-  one numpy array; the chunk is decompressed once (zstd or lz4, as the recorder writes, or none);
-- each wanted message's JSON payload is sliced out of the chunk at its offset (a Message record:
-  opcode, record length, channel id, sequence, log time, publish time, data) and a channel's
-  payloads are decoded by one ``json.loads`` of their comma-joined array.
-
-Messages come out in log-time order, ties in file order (as dbc.mcap_reader's order). A file
-without a usable summary (cut short by a killed recorder), with a compression this module cannot
-decompress or without message indexes gives None: the caller reads it with dbc.mcap_reader,
-which handles those.
-"""
+:func:`read_columns` gives, per wanted topic, the log times [ns, int64] and the decoded JSON
+payloads, in log-time order (ties in file order, as dbc.mcap_reader's). A file without a usable
+summary (cut short by a killed recorder), with a compression other than zstd, lz4 or none, or
+without message indexes gives None: the caller reads it with dbc.mcap_reader. How the indexes
+are read, and why: docs/learning.md "Decisions", "Reading MCAP logs as columns"."""
 
 from __future__ import annotations
 

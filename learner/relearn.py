@@ -1,51 +1,13 @@
 """Batch relearning from logged MCAP windows (field adaptation), the logic of `bench relearn`.
 
-The bench (or a field turbine) logged its CAN traffic; the learner re-trains the running theta on
-the winds of those logs and writes a new theta file (version + 1) that the controller loads and
-the bus can push as a parameter block:
-
-    logs -> runs -> windows (learner.logwindows: simulated-time windows, the denoised logged wind,
-    the logged start state) -> K pseudo-marginal MH chains from the input theta on all windows
-    together (learner.parallel.run_chains on learner.reward.RolloutTarget, one rollout per window
-    per iteration, log J-hat the mean over windows) -> the best chain's last-50 mean, selected as
-    in training (learner.train.select_chain, SELECT_SEEDS) -> the guard -> OUT.json + a report.
-
-Decisions:
-
-- Reward: ``energy`` by default (the shipped thetas' reward, docs/learning.md), counting the
-  rotor's kinetic-energy change, E_elec + KE_end - KE_start: windows start spinning, and a policy
-  that merely slowed the rotor would otherwise be paid for the energy it drains. ``paper`` too.
-- Plant model: the twin (``twin``, docs/learning.md "Relearning on the twin"). ``identify`` (the
-  default): learner.identify fits the twin's knobs to every window the logs were cut into (all of
-  them, also those ``max_windows`` leaves out of the training) and the chains, the selection and
-  the guard roll out its PlantParams; ``nominal``: the learner's own model (nominal, or ``plant``
-  knobs), today's behaviour; a TWIN file: the twin saved by an earlier relearning (read and
-  checked before any work). Never the knobs in a bench log's metadata: a field learner does not
-  know its turbine's true parameters (the twin's ``truth`` carries them for the report only).
-  ``plant`` is the learner's model only with ``twin="nominal"``; with a twin it is bad input.
-- The twin used is written beside OUT as OUT's name + ``.twin.json`` (a TWIN file, with its
-  provenance; a reused TWIN file is copied there with its source named), and OUT's ``twin``
-  names that file, the mode, the source and the knobs.
-- The fair rival: every report scores, beside the input and the relearned theta, the nominal kw2
-  and kw2 on the twin (controller.twin: K from the twin's C_p curve) on the same windows, plant
-  and guard seeds (``rivals``), whatever they show.
-- Evaluation winds: a bench log recorded on a random wind with a seed below 1000 is refused
-  (those seeds are reserved for judging controllers) unless ``allow_evaluation_winds``.
-- Guard: the candidate and the input theta are scored on the same windows with fixed noise seeds
-  GUARD_SEEDS, which differ from the selection seeds (the selection's optimism does not leak into
-  the guard); the candidate is written only if its mean log J is at least the input's. Otherwise
-  OUT holds the input's values, ``guard.kept_input`` is true and ``note`` says why. A field
-  update never makes the logged windows worse. OUT's version is the input's + 1 either way (one
-  contract for the tools that push blocks); it must fit the bus's 16-bit ParamVersion, and a
-  warning says when the logged controller already ran a version >= it (it would refuse the block).
-- Outputs: OUT (theta file: policy, theta, version, and the provenance: parent, logs, windows,
-  command, seed, reward, scores, guard) and a report directory (default: OUT without its suffix
-  plus ``.report``) with report.json (runs, windows used and skipped with reasons, per-window log
-  J and energy before/after, chain scores, ArviZ diagnostics), windows.png (wind per run with the
-  skipped windows shaded; log J per window before/after), trace.png (chains) and chains.npz.
-  Every file goes to a temporary name and is renamed into place, OUT last; where OUT and the
-  report go is checked before any training, so bad input costs no rollouts and leaves nothing.
-"""
+:func:`relearn` takes a :class:`RelearnConfig` (windows [s of simulated time], iterations,
+chains, reward, twin mode) and runs: logs -> windows (learner.logwindows) -> the twin
+(learner.identify, or nominal, or a TWIN file) -> K pseudo-marginal MH chains from the input
+theta on all windows (learner.parallel.run_chains) -> the best chain, selected as in training
+(learner.train.select_chain) -> the guard -> OUT.json (version + 1, the input's values if the
+guard keeps them), OUT's twin file and a report directory; it returns the report. Bad input
+(settings, theta, version beyond the bus's 16-bit ParamVersion, logs, outputs) raises SpecError
+before any rollout. Decisions: docs/learning.md "Decisions", "Relearning"."""
 
 from __future__ import annotations
 

@@ -1,29 +1,13 @@
 """The rollout as a black box theta -> log J-hat, and the two rewards.
 
-Paper reward: r_t = -Q s_t^2 with s_t = de/dt = P_star(t) - P_aero(t), gamma = 1, average return.
-The paper gives no units for s_t; in watts Q = 1e5 would reject every worse proposal with
-certainty, so here s_t is PER UNIT of the ideal power at 10 m/s:
-
-    s_t = (P_star(t) - P_aero(t)) / P_star(10 m/s),   P_star = rho C_p* r_r l_b U_w^3,
-
-and log J = -Q mean_t(s_t^2) (``aggregate="mean"``, the default; ``"sum"`` gives the sum over the
-10 ms ticks). Q = 1e5 (the paper's value) by default, a setting.
-
-Energy reward (``reward="energy"``): r_t = Q_E P_elec(t) / P_star(10 m/s), log J = mean_t r_t (or the
-sum): the log-target is proportional to the electrical energy delivered, what an owner is paid for.
-Q_E = 2000 by default: one per cent of E_star at 8 m/s is then ~10 nats. With ``count_ke`` the
-energy reward counts the change of the rotor's kinetic energy too, E_elec + KE_end - KE_start
-(for rollouts that start from a spinning rotor, e.g. windows cut from a log: otherwise a policy
-that merely slows the rotor down would be paid for the stored energy it drains).
-
-The paper reward is computed from the simulator's metric ``power_deficit_sq_W2s`` (the integral
-of (P_star - P_aero)^2, accumulated by the rollout kernel without a trace), the energy reward from
-the metric energy_elec_J: mean_t P_elec = E_elec / T. The learner never reads the
-plant's equations. Every call draws fresh sensor-noise seeds from the chain's RNG, so J-hat is a
-random estimate (the pseudo-marginal setting); log J is never exponentiated. As the MH target,
-a theta outside the policy's valid values or a rollout the plant model cannot integrate
-(docs/plant-model.md, Valid ranges) has log J-hat = -inf: the proposal is rejected.
-"""
+:class:`RewardSettings` names the reward: ``paper``, log J = -Q mean_t(s_t^2) with s_t the
+power deficit (P_star - P_aero) per unit of P_star(10 m/s), Q = 1e5 by default; or ``energy``,
+log J = Q_E mean_t(P_elec) / P_star(10 m/s), Q_E = 2000 by default, with ``count_ke`` also the
+rotor's kinetic-energy change (``aggregate`` ``mean`` or ``sum`` over the 10 ms ticks).
+:class:`RolloutTarget` scores a theta on its winds with fresh sensor-noise seeds (a random
+estimate, never exponentiated); a theta outside the policy's valid values or a rollout the plant
+cannot integrate gives -inf. An unknown reward or aggregate, or initial states that do not match
+the winds, raise ValueError. Why these units: docs/learning.md "Decisions", "The rewards"."""
 
 from __future__ import annotations
 
