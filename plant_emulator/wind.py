@@ -1,52 +1,13 @@
 """Wind profiles U_w(t) [m/s] sampled at the plant step (docs/wind.md).
 
-A wind is a plain object built from a spec string by :func:`parse_wind`; ``sample(duration_s,
-dt_s)`` returns the float64 array U_w(k dt) for k = 0 .. round(duration_s / dt_s), clipped at 0.
-Every call with the same arguments returns the same values: random winds re-seed
-``numpy.random.default_rng(seed)`` on each call (the stream is numpy's PCG64, identical on every
-machine for a given numpy version).
-
-Spec grammar (``KIND[:ARGS]``; spaces around items are ignored; keys may come in any order, at
-most once)::
-
-    step:A                    U = A from t = 0 (m/s)
-    sine:MEAN,AMP,OMEGA       U = MEAN + AMP sin(OMEGA t) (m/s, m/s, rad/s; AMP <= MEAN, so the
-                              wind never goes negative)
-    dryden[:KEY=V,...]        MIL-F-8785C longitudinal Dryden gust, scaled and offset;
-                              keys and defaults (the paper's setting): seed=0, h_m=970 (altitude),
-                              v_m_s=9 (airspeed), w20=15 (wind at 20 ft, m/s), prob=1e-2
-                              (probability of exceedance of the high-altitude intensity, one of
-                              2e-1 1e-1 1e-2 1e-3 1e-4 1e-5 1e-6), ts=5 (band-limited noise sample
-                              time, s), scale=0.7, offset=8 (m/s)
-    kaimal:KEY=V,...          IEC 61400-1 Kaimal longitudinal turbulence; keys mean (m/s) and ti
-                              (0.05 .. 0.35) are required, z=10 (hub height, m) and seed=0 optional
-    file:PATH                 CSV file with header ``t,u`` (s, m/s); PATH is the rest of the spec
-
-Decisions:
-
-- A missing seed means seed=0 (still reproducible); ``dryden`` alone is the paper's wind.
-- Dryden altitudes must lie within 10 .. 80000 ft (3.048 .. 24384 m): the low-altitude formulas of
-  MIL-F-8785C start at 10 ft and the high-altitude table ends at 80000 ft. The band-limited noise
-  is held for round(ts / dt) plant steps (at least one).
-- A Kaimal record holds the spectrum between about 1 / duration and the Nyquist frequency only, so
-  its standard deviation falls short of TI * mean for short records (about 2 % for 600 s at
-  mean = 8 m/s, z = 10 m).
-- A file's columns are found by header name (other columns are ignored), blank lines are skipped,
-  and the first and last values are held before the first and after the last time.
-- Valid ranges (the constants below, in plant_emulator.turbulence and in
-  plant_emulator.wind_checks; docs/wind.md "Valid ranges"): every sample of every wind
-  lies within 0 .. WIND_MAX_M_S = 40 m/s; every parameter has its range, and a random wind is
-  checked again after generation (a big scale or intensity can leave the range). Anything outside
-  is refused with one line naming the input, its value and the range. The ranges keep the rotor
-  where the plant model holds: a wind that falls to near 0 faster than the rotor can slow down
-  (an instant drop in a file, a 1 ms Kaimal record with high intensity, a Dryden gust driven by
-  noise held for single steps) drives the tip-speed ratio far beyond the C_p fit, whose torque
-  then grows like lambda^5, and the explicit step fails. Hence the sine never goes negative and
-  its omega is bounded, Dryden's noise is held at least 0.1 s with V at most 40 m/s, a file's wind
-  falls at most FILE_MAX_FALL_M_S2, and Kaimal keeps mean 0.5 .. 10 m/s, ti <= 0.35. Near the
-  Kaimal limits a rare record still fails that way; the run's energy-balance check then refuses
-  it (plant_emulator.plant.NumericalFailure) instead of reporting it.
-"""
+:func:`parse_wind` builds a wind from a spec string (``step:A``, ``sine:MEAN,AMP,OMEGA``,
+``dryden[:KEY=V,...]``, ``kaimal:KEY=V,...``, ``file:PATH``; grammar, keys and defaults in
+docs/wind.md "Spec grammar"); ``sample(duration_s, dt_s)`` returns the float64 array U_w(k dt)
+[m/s] for k = 0 .. round(duration_s / dt_s), clipped at 0, the same values on every call (random
+winds re-seed numpy's PCG64 each time). A bad spec, a bad CSV file or a value outside the valid
+ranges (the constants here, in plant_emulator.turbulence and plant_emulator.wind_checks;
+docs/wind.md "Valid ranges", which says why each range holds) raises SpecError, one line naming
+the input, its value and the range."""
 
 from __future__ import annotations
 
