@@ -1,26 +1,13 @@
 """The controller on the bus: a thin shell around :class:`controller.runtime.ControllerRuntime`.
 
-It collects PlantMeasA and PlantMeasB of a tick; when that tick's PlantStatus arrives (the plant
-sends it last) it runs one ControllerRuntime step (estimator + policy + command quantum) and sends
-CtrlCommand (I_L_ref, TickEcho = the tick) and, every ``status_every`` ticks (100 ms), CtrlStatus
-(estimated dU_w/dt and d omega_r/dt, policy id, parameter version, health). It stops when the
-plant reports PlantMode DONE.
-
-Parameter transfer: ParamHeader [+ ParamFresh] + ParamData [+ ParamAuth] frames are assembled by
-:class:`dbc.paramblock.ParamAssembler` (sequence, CRC-32, with a key the HMAC tag, version >
-running version and freshness > the highest ever accepted, bounds and
-:func:`controller.policies.rbf_policy`'s own check); a whole valid block becomes the policy
-(``ControllerRuntime.set_policy``) just before the next control step, in the same thread, so never
-during one. A rejected block leaves the running theta untouched, is counted by reason
-(``param_rejects``) and sets the PARAM_REJECTED health bit until the next accepted block;
-CtrlStatus always reports the version that runs. Without a key (``auth`` None) blocks are accepted
-on CRC alone, and the node says so in one line on stderr when it starts (once per process).
-
-Stale measurements (realtime plants only, PlantStatus.TimingMode = 0): when no complete
-measurement arrived for ``stale_s`` (50 ms) of wall clock the node holds its last output, repeats
-it every period with the last TickEcho, and sets the MEAS_STALE and HOLDING health bits; the next
-complete tick clears them. In lockstep, simulated time stops with the plant, so nothing goes stale.
-"""
+:class:`ControllerNode` collects PlantMeasA and PlantMeasB of a tick; when that tick's
+PlantStatus arrives it runs one ControllerRuntime step (estimator + policy + the 1 mA command
+quantum) and sends CtrlCommand (I_L_ref [A], TickEcho = the tick) and, every ``status_every``
+ticks (100 ms), CtrlStatus; it stops when the plant reports PlantMode DONE. Parameter blocks are
+assembled by :class:`dbc.paramblock.ParamAssembler` and applied whole between control steps; a
+rejected block is counted by reason (``param_rejects``) and leaves the running theta. With a
+realtime plant, measurements missing for ``stale_s`` (50 ms) make it hold its last output. The
+rules: docs/bus.md "Parameter block" and "Faults and safe states". Nothing a peer sends raises."""
 
 from __future__ import annotations
 

@@ -1,33 +1,13 @@
 """The plant emulator on the bus: a thin shell around :class:`plant_emulator.plant.Plant`.
 
-Per control tick k (10 ms of simulated time, 10 plant steps of 1 ms inside ``Plant.step``) the node
+:class:`PlantNode`, per control tick k (10 ms of simulated time, 10 plant steps of 1 ms),
 publishes PlantMeasA, PlantMeasB (the noisy, quantised z_k, saturated to the DBC ranges) and
-PlantStatus (mode, faults, tick k), then advances the plant one period with the command it holds.
-
-Timing modes (docs/bus.md):
-
-* lockstep: after publishing z_k the node waits (wall clock, at most ``timeout_s``) for a valid
-  CtrlCommand whose TickEcho is k; then it steps (in the Notifier thread that received the
-  command, so a tick costs one round trip and no extra thread hand-off). A wait that times out is counted
-  (``command_timeouts``) and the plant steps with the held command. Simulated time never waits
-  for the wall clock, so a run is as fast as the round trip, with the offline simulator's numbers.
-* realtime: period k+1 starts at t0 + (k+1) 10 ms of wall clock and the node never waits; at that
-  boundary it integrates period k with the newest valid command (TickEcho > the last applied one),
-  then publishes z_{k+1}. A command for tick k that is not there by then is a deadline miss (the
-  held command is used). Latency = reception of the command for k - publication of z_k. The
-  schedule is absolute: after a stall (the host took the CPU) the plant integrates the periods it
-  owes back to back, so simulated time stays on the wall clock; ``wake_late_ms`` reports how
-  late the plant itself woke at each boundary and ``overruns`` the wakes later than a period.
-
-Safe state (decision): after ``SAFE_AFTER_TICKS`` = 10 consecutive periods (100 ms simulated)
-without a valid command the plant applies its own load law, the nominal K omega^2 law (kw2) on its
-OWN measured omega_r (the z it just published), clipped to [0, I_max], raises F_CMD_TIMEOUT in
-PlantStatus.Faults and reports PlantMode SAFE_LAW; the first valid command answering the current
-tick (lockstep) or newer than the last applied one (realtime) resumes the controller's commands
-and clears the bit (the run's fault list keeps ``command_timeout``). In lockstep safe mode the
-node waits only ``safe_wait_s`` per tick until any valid command shows the controller is back.
-The protection of docs/plant-model.md (overspeed, I_max and I_sc clamps) runs inside Plant.step.
-"""
+PlantStatus (mode, faults, tick k), then advances the plant one period with the command I_L_ref
+[A] it holds. Timing modes (lockstep: wait up to ``timeout_s`` [s] for tick k's command;
+realtime: an absolute 10 ms wall-clock schedule) and the safe law after ``SAFE_AFTER_TICKS``
+silent periods (:func:`safe_current_a`) are specified in docs/bus.md "Timing modes" and "Faults
+and safe states"; latencies go into a fixed-size :class:`DurationHistogram` [ms]. An unknown
+mode raises ValueError; nothing a peer sends raises."""
 
 from __future__ import annotations
 

@@ -1,31 +1,13 @@
 """The rotor alone, driven by a given load current: the simulation a plant identification fits.
 
-The rotor equation of docs/plant-model.md ("Rotor and aerodynamics"),
-
-    J_r domega/dt = T_w(omega, U; cp_amp, tsr_scale) - b_fr omega - K_t I,
-
-evaluated as the plant's kernels evaluate it (:func:`plant_emulator.kernels._stage`:
-T_w = kw U^2 C_q(omega lam_k) with kw = rho r^2 l_b a / s, lam_k = r / (max(U, floor) s), and
-the plant's torque-coefficient kernel :func:`~plant_emulator.kernels.cq_nominal`), with the
-plant's explicit midpoint step at the plant step dt (rate at the start, then at mid-step with the
-mean of the step's two wind samples, as :func:`plant_emulator.kernels.advance`) and the same
-clamp at omega_r = 0. What differs from :func:`advance`: the current I is an input, one value per
-control tick held over the tick's spc steps (a log holds the realised current I_L once per tick),
-and there is no current loop, protection, energy bookkeeping or sensor. With the plant's true
-realised current the two agree to the current loop's lag inside a tick (tests/test_identify.py).
-
-:func:`rotor_segments` runs many independent stretches ("segments", multiple shooting) in one call,
-each from its own start speed, and propagates with each speed its exact discrete sensitivities
-(the tangent of the midpoint step) to J_r, b_fr, cp_amp (a), tsr_scale (s) and the start speed:
-
-    f = (T - b omega - K_t I) / J,  f_omega = (T_omega - b) / J,  f_J = -f / J,  f_b = -omega / J,
-    f_a = T / (a J),  f_s = -(T + omega T_omega) / (s J),
-
-because T_w = (a / s) c U^2 C_q(omega r / (U s)) gives dT/da = T / a and
-dT/ds = -(T + omega dT/domega) / s; dT/domega is a forward difference of C_q. One pass thus gives
-the residual and the whole Jacobian of an output-error fit (scalar code: about 0.15 s per
-30 minutes of 1 ms steps on one core).
-"""
+:func:`rotor_segments` (numba) integrates the rotor equation of docs/plant-model.md ("Rotor and
+aerodynamics"), J_r domega/dt = T_w(omega, U; cp_amp, tsr_scale) - b_fr omega - K_t I, exactly
+as the plant's kernels do (midpoint step at the plant step dt [s], clamp at omega_r = 0), but
+with the load current I [A] an input held over each control tick and no current loop,
+protection, energy bookkeeping or sensor. It runs many segments (multiple shooting), each from
+its own start speed [rad/s], and writes omega_r [rad/s] at every tick start with its exact
+discrete sensitivities to J_r, b_fr, cp_amp, tsr_scale and the start speed into preallocated
+arrays; it raises nothing. The kernel's derivation and speed: docs/plant-model.md "Decisions"."""
 
 from __future__ import annotations
 
