@@ -1,20 +1,13 @@
 """Authentication of the parameter block (docs/bus.md, "Parameter block"): the shared key, the
 HMAC-SHA256 tag and the freshness value that only increases.
 
-* The key is the content of a key file (:func:`load_key`: at least :data:`KEY_MIN_BYTES` bytes,
-  e.g. ``head -c 32 /dev/urandom > param.key``), named by ``--key-file`` or the environment
-  variable :data:`KEY_ENV` (:func:`key_file_from`), never by the command line itself. It never
-  goes on the bus, into a report, a log or an MCAP file (:class:`ParamKey` does not show it).
-* The tag (:func:`block_tag`) is HMAC-SHA256(key, :data:`TAG_DOMAIN` + BlockVersion (u16 LE) +
-  BlockPolicy (u8) + BlockNValues (u8) + BlockCrc32 (u32 LE) + BlockFreshness (u32 LE) + payload)
-  truncated to its first 8 bytes, read as a little-endian u64 (ParamAuth.BlockTag).
-* Freshness: a u32 that only increases. The pusher takes max(last pushed + 1, Unix time in
-  whole seconds) and records it in ``<key file>.pushed`` before sending
-  (:func:`next_freshness`). A controller accepts an authenticated block only if its freshness
-  exceeds the highest one it ever accepted, kept in ``<key file>.accepted``
-  (:class:`FreshnessStore`), written before the block is applied, so a recorded push replayed
-  later is stale, also after a restart.
-"""
+:func:`load_key` reads a key file (at least :data:`KEY_MIN_BYTES` bytes, named by
+``--key-file`` or :data:`KEY_ENV`: :func:`key_file_from`) into a :class:`ParamKey`, which never
+shows the key; :func:`block_tag` is the 64-bit tag (HMAC-SHA256 over :data:`TAG_DOMAIN`, the
+header fields and the payload, first 8 bytes, little endian); :func:`next_freshness` gives the
+pusher's u32 freshness (recorded in ``<key file>.pushed``) and :class:`FreshnessStore` the
+controller's highest accepted one (``<key file>.accepted``). An unreadable, short or non-random
+key, a bad or unwritable freshness file and a used-up freshness raise SpecError, one line."""
 
 from __future__ import annotations
 

@@ -1,20 +1,12 @@
 """Which CAN bus the bench uses: resolved in this one place (python-can's own order, plus ours).
 
-Order (first that applies wins):
-
-1. explicit ``--interface`` / ``--channel`` arguments;
-2. python-can's own configuration (``CAN_INTERFACE`` / ``CAN_CHANNEL`` environment, ``~/.canrc``,
-   ``can.ini``; :func:`can.util.load_config`);
-3. SocketCAN ``vcan0`` when that interface exists on this machine;
-4. python-can's ``virtual`` interface (all nodes as threads of one process), announced by one
-   notice line on stderr.
-
-``udp_multicast`` is refused (:func:`refuse_interface`, the one place that says so): it sends to a
-multicast group over the default route, that is, off this machine (docs/bus.md).
-
-A ``virtual`` bus only connects Bus objects of one process, so :attr:`BusConfig.threads` says the
-nodes must run as threads; any other interface gets separate OS processes by default.
-"""
+:func:`resolve_bus` returns a :class:`BusConfig` by the first rule that applies: explicit
+``--interface`` / ``--channel``; python-can's configuration (:func:`can.util.load_config`);
+SocketCAN ``vcan0`` when it exists; python-can's ``virtual`` on a private channel, announced by
+one notice line. :attr:`BusConfig.threads` says the nodes must run as threads (``virtual``);
+:meth:`BusConfig.open` opens the bus. ``udp_multicast`` (:func:`refuse_interface`), an unknown
+interface, a bus that cannot be opened and node processes on ``virtual`` raise SpecError, one
+line. The rules and why: docs/bus.md "Which bus: resolution order"."""
 
 from __future__ import annotations
 

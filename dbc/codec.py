@@ -1,32 +1,14 @@
 """Signals into frames and back, with the E2E protection of docs/bus.md.
 
-* :class:`Encoder` (one per sending node): ``encode(name, values) -> can.Message`` with
-  ``strict=True`` (an out-of-range value raises), fills the rolling alive counter and the CRC-8
-  of E2E-protected frames.
-* :class:`Decoder` (one per receiving node): ``decode(msg) -> (name, signals) | None``; a frame
-  that fails validation is counted in :attr:`Decoder.rejects` under its reason and never returned:
-  ``unknown_id`` (not in the DBC, extended, remote or error frame), ``bad_dlc`` (not 8 bytes or
-  CAN FD), ``bad_crc``, ``out_of_range`` (a decoded value outside the DBC signal's [min, max]:
-  the rule of :mod:`dbc.frames`, shared with the recorder),
-  ``bad_counter`` (repeated, or skipped more than ``MAX_LOST`` frames), checked in that order
-  (the counter last, so a frame rejected otherwise never moves the counter state). Nothing
-  raises.
-* The parameter block (ParamHeader + ParamData) is :mod:`dbc.paramblock`.
-
-E2E protection (frames with ``<Name>_CRC`` and ``<Name>_Counter`` signals): AUTOSAR E2E profile 2
-as implemented by :mod:`cantools.autosar.end_to_end`: byte 0 = CRC-8 (polynomial 0x2F, CRC8H2F)
-over bytes 1..7 and the data ID, byte 1 bits 0..3 = counter 0..15. The data ID is the frame ID's
-low byte, so a frame copied onto another ID fails its CRC.
-
-Counter rule (receiver): accept when the counter advanced by 1 .. 1 + MAX_LOST; a repeated counter
-is rejected; after a jump (a sender restarted) the first frame is rejected and the next one that
-continues it resynchronises, so a restarted controller costs one frame.
-
-Rounding: every scaled signal has offset 0 and the scale of the plant's sensor quantisation
-(docs/plant-model.md); cantools encodes round(v / scale) and decodes raw * scale, so a value already
-quantised as round(x / q) * q (what the plant's sensors and the controller's command produce)
-arrives bit-identical (``tests/test_codec.py`` checks it).
-"""
+:class:`Encoder` (one per sending node): ``encode(name, values) -> can.Message`` with
+``strict=True`` (an out-of-range value raises), filling the rolling alive counter and the CRC-8
+of E2E-protected frames (AUTOSAR E2E profile 2, :mod:`cantools.autosar.end_to_end`).
+:class:`Decoder` (one per receiving node): ``decode(msg) -> (name, signals) | None``; a frame that
+fails validation (:mod:`dbc.frames`, then CRC, then the alive counter last) is counted in
+:attr:`Decoder.rejects` under its reason and never returned; nothing raises. Values are in the
+DBC's units and scales, bit-identical for values already on the quantum. The CRC, the counter
+rule and the reject reasons: docs/bus.md "E2E protection", "Reject reasons"; the parameter block
+is :mod:`dbc.paramblock`."""
 
 from __future__ import annotations
 

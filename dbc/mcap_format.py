@@ -1,24 +1,13 @@
-"""The MCAP log format of the bench (docs/bus.md, Logs): topics, JSON schemas from the DBC, the
-raw-frame record, the decoded channels' validation, and the names of rotated files.
+"""The MCAP log format of the bench (docs/bus.md "MCAP logs"): topics, JSON schemas from the DBC,
+the raw-frame record, the decoded channels' validation, and the names of rotated files.
 
-One file holds:
-
-- ``/can/raw``: every frame as received, JSON under the schema ``bench.CanFrame`` (id, is_extended,
-  dlc, data as base64 per Foxglove's convention, flags, bus channel, timestamp as {sec, nsec}).
-- ``/can/<MessageName>``: one channel per message of the DBC, the signals decoded by cantools as JSON
-  under a JSON schema generated from the DBC (types, units and comments as descriptions, min/max).
-  Only frames that pass the validation rule of :mod:`dbc.frames` (exact length, decode, DBC
-  min/max) land here, i.e. what a node would accept before its CRC and alive-counter checks;
-  every other frame is raw only.
-- Metadata records ``bench`` (whatever the caller passes), ``recorder`` (settings, part number,
-  DBC digest, library versions) and, in a file finished normally, ``recorder.stats``; the DBC itself
-  as an attachment, so a log decodes without the source tree.
-
-log_time and publish_time are the frame's python-can timestamp (seconds, float) in integer ns.
-Rotation: ``run.mcap`` -> ``run-001.mcap`` -> ``run-002.mcap`` ..., each a complete MCAP file with its
-own schemas, channels and metadata. The writer is bench/recorder.py; the reader
-:mod:`dbc.mcap_reader`.
-"""
+``/can/raw`` holds every frame received (:func:`raw_record`, schema ``bench.CanFrame``);
+``/can/<MessageName>`` (:func:`topic_for`) the frames that pass :mod:`dbc.frames`'s rule,
+decoded under a schema generated from the DBC (:func:`message_schema`, units as descriptions)
+by :class:`FrameDecoder`, which raises :class:`DecodeFailure` for any other frame. Times are the
+frame's python-can timestamp in integer ns (:func:`timestamp_ns`). Rotated files:
+``run.mcap``, ``run-001.mcap``, ... (:func:`rotated_path`, :func:`rotated_files`). The writer is
+bench/recorder.py, the reader :mod:`dbc.mcap_reader`."""
 
 from __future__ import annotations
 

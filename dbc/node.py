@@ -1,38 +1,14 @@
-"""One base class for every process on the bench bus: it owns the bus, the Notifier and the cycle.
+"""One base class for every process on the bus: :class:`Node` owns the bus, the Notifier and the cycle.
 
-The plant emulator (plant_emulator/node.py), the controller (controller/node.py), the recorder
-(bench/recorder.py) and the test fault injector supply only what differs. The API a subclass sees
-is deliberately small:
-
-Class attributes
-    ``role``      short name used in reports ("plant", "controller", "recorder", ...).
-    ``consumes``  DBC message names this node decodes; valid frames of these reach
-                  :meth:`on_frame`; other known frames are ignored, unknown or invalid ones are
-                  counted by reason in ``self.decoder.rejects``. ``None`` = every DBC message.
-    ``receive_buffer_bytes``  a larger SocketCAN receive queue for a node that may fall behind
-                  (the recorder); None keeps the kernel's default.
-
-Hooks (override what you need)
-    ``on_raw(msg)``                  every frame as received, before validation (the recorder).
-    ``on_frame(name, signals, msg)`` a validated frame of ``consumes`` (Notifier thread).
-    ``main()``                       the node's own cycle, run in the thread that calls
-                                     :meth:`run`; return when done or when ``self.stopping``
-                                     is set. Default: wait until stopped.
-    ``result()``                     a JSON-able dict merged into :meth:`report` at the end.
-
-Provided
-    ``send(name, values)``  encode (strict, counter, CRC) and send; counts ``frames_sent``.
-    ``send_raw(msg)``       send a prepared can.Message (fault injection).
-    ``start()`` / ``stop()`` / ``run()``  open the bus and Notifier / ask the node to stop / start,
-                  main, close. A node may be stopped from any thread (``stop()`` sets
-                  ``stopping``); ``started`` is set once the bus is open. ``kill()`` = stop()
-                  and drop every frame from then on unseen (a thread node killed as a process
-                  would be, for fault injection).
-    ``report()``            frames_sent, frames_received, frames_rejected (+ by reason), result().
-
-One Bus object per node (python-can allows one active Notifier per bus). Listener exceptions are
-caught and counted (``listener_errors``): nothing a peer sends crashes a node.
-"""
+The plant (plant_emulator/node.py), the controller (controller/node.py), the recorder
+(bench/recorder.py) and the test fault injector supply only what differs: class attributes
+``role``, ``consumes`` (DBC message names decoded; ``None`` = all) and
+``receive_buffer_bytes``; hooks ``on_raw``, ``on_frame``, ``main`` and ``result``. The base
+provides ``send`` (strict encode, counter, CRC), ``send_raw``, ``start`` / ``stop`` / ``run`` /
+``kill`` and ``report`` (frame counts by reason, merged with ``result()``); :func:`wait_until`
+busy-waits to a wall-clock time [s]. One Bus per node (python-can allows one Notifier per bus).
+``send`` raises on an out-of-range value; exceptions in listeners are caught and counted
+(``listener_errors``): nothing a peer sends crashes a node. docs/bus.md "Nodes"."""
 
 from __future__ import annotations
 
