@@ -1,20 +1,13 @@
 """DDPG actor files: the one reader and checker, the shipped actor, and the actor as a Policy.
 
-An actor file (docs/ddpg.md) is JSON, written by ``bench train --algo ddpg`` from the trained
-stable-baselines3 actor as plain arrays, so the controller evaluates it with numba
-(controller/actor_kernel.py) and never imports torch:
-
-    {"policy": "ddpg-mlp", "version": N, "obs_offset": [6], "obs_scale": [6],
-     "layers": [{"weight": [[...], ...], "bias": [...]}, ...], "cut_in_rad_s": W, ...provenance}
-
-The first layer takes the 6 normalised estimator outputs, the last gives 1 value (tanh, the
-normalised action); hidden layers use ReLU. ``cut_in_rad_s`` (optional, default 0: none) is the
-cut-in guard of the paper's P&O: I_L_ref = 0 while the measured omega_r is below it;
-``cut_full_rad_s`` (optional, default ``cut_in_rad_s``: the plain step) ends a soft start above
-it: from cut_in to cut_full the actor's current is scaled by (omega_r - cut_in) / (cut_full -
-cut_in) (controller/actor_kernel.py). The observation's normalisation is the env's (OBS_OFFSET,
-OBS_SCALE below: the centre and half-width of the paper's RBFNN input ranges).
-"""
+An actor file (docs/ddpg.md "The actor file") is JSON written by ``bench train --algo ddpg``:
+``policy`` "ddpg-mlp", ``version``, ``obs_offset`` and ``obs_scale`` (6 each), ``layers``
+[{weight, bias}] (6 inputs, ReLU hidden layers, 1 tanh output), the cut-in guard
+``cut_in_rad_s`` and ``cut_full_rad_s`` [rad/s] (optional), and provenance. :func:`load_actor`
+reads and checks it (anything else raises SpecError, one line); :func:`actor_prm` packs it for
+controller/actor_kernel.py (numba, no torch); :func:`actor_policy` and :func:`layers_policy`
+make the Policy (I_L_ref [A]). OBS_OFFSET and OBS_SCALE are the env's normalisation: centre and
+half-width of the paper's RBFNN input ranges."""
 
 from __future__ import annotations
 

@@ -1,25 +1,13 @@
 """The DDPG actor's kernel: a small multilayer perceptron evaluated with numba, no torch.
 
-The actor trained by ``bench train --algo ddpg`` (docs/ddpg.md) maps the estimator's six outputs
-(U_w [m/s], dU_w/dt [m/s^2], I_L [A], V_L [V], omega_r [rad/s], d omega_r/dt [rad/s^2]) to
-I_L_ref [A]:
-
-    x = (est - offset) * scale                       (the Gymnasium env's observation)
-    h_0 = x,  h_l = relu(W_l h_(l-1) + b_l)           (hidden layers)
-    a = tanh(W_L h_(L-1) + b_L)  in [-1, 1]          (the normalised action)
-    I_L_ref = g(omega_r) (a + 1) / 2 * I_max,  omega_r the measured rotor speed [rad/s]
-    g = 0 below cut_in, (omega_r - cut_in) / (cut_full - cut_in) from cut_in to cut_full, 1 above
-
-the cut-in guard: below cut_in it is the paper's P&O's (controller/kernels.py ``_mppt``; 0
-disables it), and from cut_in to cut_full a soft start that lets the rotor carry its way out of
-a lull (docs/ddpg.md; cut_full <= cut_in: the plain step of the P&O). It has no state, so the
-env (learner/gym_env.py) applies the same function. Layout of ``prm`` (built by
-controller/actor.py from an actor file):
-
-    [i_max [A], cut_in [rad/s], cut_full [rad/s], n_lin (linear layers, hidden + output),
-     sizes s_0 .. s_n_lin (s_0 = 6 inputs, s_n_lin = 1 output), offset (s_0), scale (s_0),
-     then per layer W_l (s_l x s_(l-1), row-major: one row per output) and b_l (s_l)]
-"""
+:func:`actor_output` maps the estimator's six outputs (U_w [m/s], dU_w/dt [m/s^2], I_L [A], V_L
+[V], omega_r [rad/s], d omega_r/dt [rad/s^2]) through x = (est - offset) * scale, ReLU hidden
+layers and a tanh output a in [-1, 1]; :func:`actor_step` returns I_L_ref = g(omega_r) (a + 1) /
+2 * I_max [A], with :func:`guard_gain` g = 0 below cut_in, a linear soft start to cut_full, 1
+above (docs/ddpg.md; cut_full <= cut_in: the P&O's plain step). It has no state and raises
+nothing. ``prm`` (built by controller/actor.py): [i_max, cut_in, cut_full, n_lin, sizes s_0 ..
+s_n_lin (s_0 = 6, s_n_lin = 1), offset (s_0), scale (s_0), then per layer W_l (s_l x s_(l-1),
+row-major) and b_l (s_l)]."""
 
 from __future__ import annotations
 

@@ -1,29 +1,13 @@
 """The paper's DDPG baseline, trained with stable-baselines3 on ``VAWT-v0`` (docs/ddpg.md).
 
-The paper's hyper-parameters (MATLAB's rlDDPGAgent) and how each maps to SB3's DDPG:
-
-| paper | value | SB3 |
-|---|---|---|
-| actor learning rate | 1e-3 | ``learning_rate`` (the actor's optimizer) |
-| critic learning rate | 1e-4 | SB3 has one rate for both: :class:`PaperDDPG` sets the critic's |
-| discount | 0.99 | ``gamma`` |
-| exploration noise variance | 0.1 | ``OrnsteinUhlenbeckActionNoise(sigma=0.1, theta=0.15, dt=0.01)`` on the normalised action |
-| variance decay | 1e-4 | :class:`NoiseDecay`: sigma *= 1 - 1e-4 after every env step (MATLAB's rule), down to ``noise_min`` (MATLAB's VarianceMin, default 0) |
-| episodes | 300 | :class:`EpisodeBudget` stops ``learn`` after 300 episodes |
-| mini-batch | 64 | ``batch_size`` |
-| experience buffer | 1e4 | ``buffer_size`` |
-
-Not in the paper, so MATLAB's defaults where it has them: the target smoothing factor 1e-3
-(``tau``), one gradient step per env step (``train_freq=1``, ``gradient_steps=1``), learning
-from the first full mini-batch (``learning_starts=64``); OU mean attraction 0.15 over the 10 ms
-control period; actor and critic of 2 x 64 ReLU units (``net_arch``). Beyond MATLAB: the
-cut-in guard of the paper's P&O (I_L_ref = 0 below ``cut_in_rad_s`` of measured omega_r, in the
-env and in the exported actor) and, as an option, the actor without I_L and V_L (``inputs``).
-
-Model selection, on training winds only: every ``eval_every`` episodes the actor is exported to
-plain arrays and scored by the offline simulator (the numba actor, controller/actor_kernel.py) on
-VALIDATION_WINDS (seeds >= 1000, sensor noise seed 101); the best scoring actor is the result.
-"""
+:func:`train_ddpg` trains a :class:`DdpgConfig` (the paper's hyper-parameters mapped onto SB3:
+:class:`PaperDDPG` for the critic's own learning rate, :class:`NoiseDecay`,
+:class:`EpisodeBudget`) and writes the actor file and ``ddpg_training.json`` into its folder;
+every ``eval_every`` episodes the actor is exported to plain arrays (:func:`actor_layers`,
+:func:`actor_document`) and scored offline on VALIDATION_WINDS (training seeds >= 1000) by
+:func:`validation_score`; the best one is the result. Efficiencies are E_elec / E_star. An
+actor whose layers are not Linear/ReLU raises ValueError. The mapping and every choice the paper
+leaves open: docs/ddpg.md "The paper's hyper-parameters in SB3"."""
 
 from __future__ import annotations
 

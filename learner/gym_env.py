@@ -1,38 +1,13 @@
 """The Gymnasium environment ``VAWT-v0``: the bench's plant, sensors and estimator, one 10 ms
-control period per step (docs/ddpg.md).
+control period per step (docs/ddpg.md "The environment VAWT-v0", with a usage example).
 
-    import learner.gym_env, gymnasium
-    env = gymnasium.make("VAWT-v0", wind="dryden:seed=1000", plant="", reward="energy")
-
-There is no second plant model: each episode is a :class:`learner.simulator.Scenario` (the wind
-at the 1 ms plant step, the seeded sensor draws, the estimator's gains), and one step runs the
-simulator's own kernels in the rollout kernel's order (:func:`env_step`): advance the plant one
-control period with the commanded I_L_ref (plant_emulator.kernels.advance), measure the next
-tick (kernels.measure), estimate (controller.estimator.estimator_step). The command is rounded to
-the bus's 1 mA as the controller does.
-
-- observation: the six estimator outputs the RBFNN reads (U_w, dU_w/dt, I_L, V_L, omega_r,
-  d omega_r/dt), normalised as (est - OBS_OFFSET) * OBS_SCALE (controller/actor.py: each input's
-  range mapped to -1 .. 1), float32; ``inputs="four"`` sets I_L and V_L to 0 (the echo of the
-  agent's own last command, which confounds the critic's action gradient: docs/ddpg.md);
-- action: a in [-1, 1], I_L_ref = (a + 1) / 2 * I_max [A];
-- reward ``"energy"``: E_elec of the period / (P_star(10 m/s) dt_ctrl), the per-unit mean
-  electrical power (``count_ke``: plus the change of the rotor's kinetic energy, same units);
-  ``"paper"``: -q s^2, s = (P_star - P_aero) / P_star(10 m/s) at the end of the period
-  (learner/reward.py's normalisation); times ``q`` (default 1);
-- ``cut_in_rad_s``: the command is 0 while the measured omega_r is below it (the cut-in guard
-  of the paper's P&O, which the exported actor keeps: controller/actor_kernel.py);
-  ``cut_full_rad_s`` (default: cut_in, the plain step): from cut_in to it the command is scaled
-  by (omega_r - cut_in) / (cut_full - cut_in), a soft start (the same ``guard_gain``);
-- terminated on a protection trip (overspeed protection active, or a fault bit: over-voltage),
-  truncated at the wind's end;
-- ``omega0_range=(lo, hi)``: every reset draws the rotor's initial speed uniformly from it
-  [rad/s] (short training episodes then see the whole operating range, not only the start-up);
-  default the plant's omega0_rad_s;
-- ``wind=None``: every reset draws a new training wind from the env's seeded RNG, Dryden or
-  Kaimal with seeds >= 1000 (evaluation seeds are < 1000, docs/learning.md), and a new
-  sensor-noise seed; a wind spec (or Wind) is used for every episode.
-"""
+:class:`VAWTEnv` runs the simulator's own kernels (:func:`env_step`; no second plant model).
+Observation: the estimator's six outputs, normalised (controller/actor.py OBS_OFFSET,
+OBS_SCALE), float32; action a in [-1, 1], I_L_ref = (a + 1) / 2 * I_max [A], rounded to 1 mA;
+reward ``energy`` or ``paper`` per unit of P_star(10 m/s); cut-in guard ``cut_in_rad_s`` /
+``cut_full_rad_s`` [rad/s]. Terminated on a protection trip, truncated at the wind's end. An
+unknown reward or inputs, or cut_full below cut_in, raise SpecError; step() after truncation
+raises RuntimeError. Every option: the table of docs/ddpg.md."""
 
 from __future__ import annotations
 
