@@ -1,26 +1,13 @@
 """`bench fleet relearn`: every turbine of a fleet identified and relearned from its own logs.
 
-One folder of MCAP logs per turbine (`bench fleet make` writes such a fleet; a folder without logs
-whose sub-folders have them stands for those sub-folders). Per turbine, one job
-(learner/engine.py):
-
-1. bench relearn's logic (learner/relearn.py ``relearn``, ``twin="identify"``): its twin from its
-   logs, the chains from the running theta on its windows rolling out the twin, the guard, to
-   OUT/<turbine>/theta.json (version + 1, ready for `bench push --theta`), its twin
-   OUT/<turbine>/theta.twin.json and its report OUT/<turbine>/relearn/. The chains are jobs of the
-   same engine: forked workers with the local pool (the turbines one after the other), Ray tasks
-   submitted from the turbine's task with Ray (the turbines at once). The same seed as
-   `bench relearn --seed` gives, turbine by turbine, the theta `bench relearn` would write.
-2. The held-out score: E_elec [J] of the new theta, the old one, the nominal kw2 and kw2 on the
-   twin over the held-out winds (never logged: seeds of their own), offline on the twin and,
-   when the logs' metadata names the plant the bench ran (a simulated fleet), on that true plant.
-   ``gain_vs_old`` = E_new / E_old - 1 and ``gain_vs_kw2`` = E_new / E_kw2 - 1, summed over the
-   winds.
-
-A turbine whose logs are unusable (no usable window, a corrupt file, ...) or whose relearning
-fails is reported with the reason and skipped; the others go on. The fleet report
-(bench/fleet_report.py) lists every turbine.
-"""
+:func:`turbine_folders` finds one folder of MCAP logs per turbine (a folder without logs stands
+for its sub-folders that have some); :func:`relearn_fleet` runs one job per turbine on an
+engine (learner/engine.py): :func:`relearn_turbine` is bench relearn's logic (twin identified,
+chains, guard; OUT/<turbine>/theta.json, theta.twin.json, relearn/), then :func:`heldout`, the
+E_elec [J] of the new theta, the old one, kw2 and kw2 on the twin over held-out winds, with
+``gain_vs_old`` and ``gain_vs_kw2`` (ratios - 1). A turbine whose logs are unusable or whose
+relearning fails is reported with the reason and skipped; bad folders raise SpecError. The
+report is bench/fleet_report.py; the rules: docs/fleet.md "bench fleet"."""
 
 from __future__ import annotations
 

@@ -1,21 +1,13 @@
 """Independent jobs on one of two backends: the local process pool (here) or Ray (engine_ray.py).
 
-A job is ``fn(shared, item)`` for each item of a list: MH chains (learner/parallel.py), rollouts
-of an evaluation grid (learner/evaluate.py, learner/sweep.py), turbines of a fleet
-(bench/fleet.py). ``shared`` is what every job needs and should not be sent once per job (a
-rollout target with its windows, the fleet's settings): the local pool's forked workers inherit
-it, Ray puts it once into its object store. ``fn`` must be a module-level function (the fork
-pool sends it by reference, Ray by cloudpickle's reference to its module).
-
-The results do not depend on the backend nor on the number of workers: every job draws its
-random numbers from seeds fixed per job (e.g. ``default_rng([seed, tag, chain])``), never from a
-worker's state (tests/test_engine.py checks bit-identical results on both backends).
-
-:class:`LocalPool` is the default: no start-up cost, ``processes`` forked workers (1: in this
-process). An engine is passed explicitly, or set for a block of code with :func:`using` (the
-verbs do that with ``--engine``), and :func:`current` is what the jobs' callers use when none
-is passed. docs/fleet.md has the measured costs of both.
-"""
+A job is ``fn(shared, item)`` for each item of a list (MH chains, rollouts of a grid, turbines
+of a fleet); ``shared`` reaches the workers once, ``fn`` must be a module-level function. An
+:class:`Engine` yields ``(index, result)`` as jobs finish; a job's exception is raised as
+itself. :class:`LocalPool` (the default: ``processes`` forked workers, 1 = this process) has no
+start-up cost; :func:`using` sets the engine for a block (the verbs' ``--engine``) and
+:func:`current` is what callers use when none is passed. Results do not depend on the backend
+or the number of workers: jobs draw from seeds fixed per job, never from a worker's state.
+docs/fleet.md "One way to run independent jobs" and "Decisions"."""
 
 from __future__ import annotations
 

@@ -1,35 +1,13 @@
 """The Ray backend of learner/engine.py: the same jobs as Ray tasks, embedded or on a cluster.
 
-Loaded only when a verb is given ``--engine ray`` (it imports ray at module top; `bench --help`
-and the default local pool never load it). docs/fleet.md has the measured costs.
-
-- Where: ``address`` (``--ray-address``, else the RAY_ADDRESS variable): a running cluster,
-  ``HOST:PORT`` of its head (or ``ray://HOST:PORT`` for Ray Client); the address is probed with
-  one TCP connection of PROBE_S first, so an unreachable one is one line (SpecError) at once
-  instead of Ray's minute of retries. Without one: an embedded Ray of ``num_cpus`` CPUs (default
-  all) started here and shut down by :meth:`RayEngine.close`, bound to 127.0.0.1 (below), with no
-  dashboard and no usage statistics. A Ray that this process already joined (a test's session,
-  or a task of this engine submitting its own jobs) is used as it is and never shut down here.
-- Loopback only: Ray 2.61 turns a node address of 127.0.0.1 into this machine's routable
-  address (``services.resolve_ip_for_localhost``), and its gRPC servers then listen on every
-  interface. For the embedded Ray that lookup is bypassed while ``ray.init`` runs, so the node
-  is 127.0.0.1 and every Ray server listens on loopback only (checked with ``ss -tlnp`` in
-  docs/fleet.md and by tests/test_engine.py).
-- Quiet: the workers' output does not reach the terminal (``log_to_driver=False``), Ray's own
-  loggers log errors only. ``ray.init`` replaces this process's SIGTERM handler (with an exit and
-  a stack dump); the handler before it is put back, so SIGTERM still stops a verb as Ctrl-C does
-  (docs/cli.md, exit status 143). The driver prints the errors Ray's processes publish (such
-  as "Task _job failed ... will be retried" after a worker died) straight to stdout, past any
-  logger, which would also spoil ``--json``; they go to the ``ray`` logger at WARNING instead
-  (:func:`_to_logger`), hidden at the ERROR level set here.
-- Priority: Ray runs its workers at nice 15 by default, so on a shared machine the jobs got a
-  fraction of a core (a 150 s rollout took 60 ms in a worker against 20-25 ms in this process,
-  beside a nice-5 job); the embedded Ray runs them at nice WORKER_NICENESS, as the local pool's.
-- Failures: a job whose worker died (killed, out of memory) is retried by Ray (TASK_RETRIES);
-  an exception raised by a job is raised again here as itself, not as Ray's wrapper.
-- Shared data goes once into the object store (``ray.put``); at most IN_FLIGHT_PER_SLOT jobs per
-  slot are submitted ahead, so results come back (and sweep rows are written) as jobs finish.
-"""
+Loaded only when a verb is given ``--engine ray`` (it imports ray at module top).
+:class:`RayEngine` joins the cluster at ``address`` (``--ray-address``, else RAY_ADDRESS;
+:func:`probe` tries one TCP connection of PROBE_S [s] first) or starts an embedded Ray of
+``num_cpus`` CPUs bound to 127.0.0.1, quiet, its workers at nice WORKER_NICENESS, shut down by
+:meth:`RayEngine.close`. A dead worker's job is retried (TASK_RETRIES); a job's exception is
+raised as itself. A bad or unreachable address, a Ray that does not start or cannot be kept on
+loopback, and a job Ray cannot run raise SpecError, one line. Why each choice, and the measured
+costs: docs/fleet.md ("Ray on this machine", "Measured", "Decisions")."""
 
 from __future__ import annotations
 

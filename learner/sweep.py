@@ -1,31 +1,12 @@
 """`bench sweep`: the cross product of controllers x winds x seeds x plant knobs as jobs, one table.
 
-The grid is a TOML file (docs/fleet.md "bench sweep")::
-
-    controllers = ["kw2", "rlmcmc", "mppt1"]     # controller specs (docs/cli.md)
-    winds = ["dryden:seed=1", "kaimal:mean=8,ti=0.25,seed=2"]
-    seeds = [1, 2]                               # sensor-noise seeds
-    duration_s = 150                             # optional (150), simulated seconds per rollout
-    noise = true                                 # optional (true): sensor noise
-    [plant]                                      # optional: knob -> values, crossed too
-    tsr_scale = [0.9, 1.0, 1.15]
-
-Every combination is one rollout (learner/simulator.py, as `bench simulate`) and one row of
-DIR/table.csv with every metric of `bench simulate --json`, plus ``task_s`` (the rollout's wall
-time in its worker, the scenario's build included where it was built) and ``worker`` (host:pid).
-
-Decisions:
-
-- Jobs: the rows of one scenario (wind, seed, plant) are one job, so the wind is sampled once
-  per scenario; jobs run on an engine (learner/engine.py), in any order.
-- Resumable: each finished job's rows are appended to table.csv and flushed to disk (fsync)
-  before the next result is taken; a rerun reads the table, drops a last line cut short by a
-  kill, and runs only the rows it lacks. A row is identified by (controller, wind, seed, plant),
-  so none is lost or doubled. At the end the table is rewritten in grid order (to a temporary
-  name, then renamed). DIR/grid.json keeps the grid: a rerun with another grid in the same DIR
-  is refused.
-- Floats are written with Python's repr, so the table reads back bit for bit.
-"""
+:func:`load_grid` reads the TOML grid (docs/fleet.md "bench sweep") into a :class:`Grid`;
+:func:`sweep` runs one job per scenario (wind, seed, plant) on an engine (learner/engine.py),
+each rollout as `bench simulate` (durations in simulated s), and appends each job's rows to
+DIR/table.csv (every metric of `bench simulate --json` in its units, plus ``task_s`` [s] and
+``worker``), fsynced, so a rerun runs only the rows it lacks; at the end the table is rewritten
+in grid order. Floats are Python's repr. A bad grid, a table or DIR/grid.json of another grid
+raise SpecError, one line. The decisions: docs/fleet.md "bench sweep" and "Decisions"."""
 
 from __future__ import annotations
 
