@@ -1,33 +1,13 @@
 """`bench field`: the field loop of docs/learning.md "bench field" as one job (:func:`run_field`).
 
-Each round k = 1 .. R:
-
-1. The bus in lockstep (bench/orchestration/runner.py ``run_bench``; the virtual bus with thread
-   nodes unless an interface is given) on the aged plant (``--plant`` knobs), the controller with
-   the theta it runs, logged to DIR/round-k.mcap. Round k's wind is the field wind with its seed
-   advanced by k - 1 (Dryden, Kaimal: the next stretch of the site's wind is a new realisation of
-   the same turbulence; step, sine and CSV winds repeat), its sensor-noise seed ``seed + k - 1``.
-2. Relearning from every log so far (learner/relearn.py ``relearn``, ``twin="identify"``: the twin
-   is identified from the logs, the chains roll it out, the guard judges on it), from the theta
-   the controller runs, to DIR/theta-k.json (version + 1) with its twin DIR/theta-k.twin.json and
-   its report in DIR/relearn-k/.
-3. The held-out yardsticks (bench/field_heldout.py): the new theta, the nominal kw2, kw2 on the
-   round's twin and the aged plant's oracle, offline, on a wind no round ran.
-4. The push: theta-k.json goes to the controller as a parameter block through the real path
-   (bench/push.py ``push``, the code of `bench push`: ParamHeader, ParamFresh, ParamData,
-   ParamAuth, authenticated with the key file when there is one) from the plant's tick hook
-   before tick 0 of the next round's run is published. That run's controller starts with the
-   theta of the round before (what the turbine ran) and applies the block whole before its first
-   control step, as a controller that keeps running would between two control periods. A short
-   run of FINAL_PUSH_S after the last round carries the last push.
-
-Why the push rides on the next run and is not sent into a run that goes on: a lockstep run ends
-with its wind, and the relearning needs that run's finished log; the controller node's parameter
-path (assembler, tag, freshness, bounds, version) is the same either way, and its own report says
-which block it applied at which tick. A round counts its push as confirmed only when the plant
-heard CtrlStatus report the pushed ParamVersion; an unconfirmed push (rejected, e.g. by a
-controller with another key) leaves the controller, and the next relearning, on the theta it ran.
-"""
+:func:`check_field` checks a :class:`FieldConfig` before anything runs (SpecError, one line:
+rounds, window [s] against the round's length, a held-out wind a round runs, a theta version
+that would overflow the bus's 16-bit ParamVersion) and returns the :class:`Plan`. Each round k
+runs the bus in lockstep on the aged plant (DIR/round-k.mcap; :func:`round_winds` advances a
+random wind's seed by k - 1), relearns on the identified twin (DIR/theta-k.json, its twin and
+DIR/relearn-k/), scores the held-out yardsticks [J] (bench/field_heldout.py) and pushes the
+theta as an authenticated parameter block at the start of the next round's run. The steps, and
+why the push rides on the next run: docs/cli.md "bench field"."""
 
 from __future__ import annotations
 
