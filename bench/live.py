@@ -1,27 +1,14 @@
 """Watch a running bench live: a Foxglove WebSocket server fed by a listener node (docs/live.md).
 
-:func:`live_view` starts foxglove-sdk's WebSocket server (Foxglove's WebSocket protocol v1, which
-the SDK names ``foxglove.sdk.v1``: docs/live.md "Protocol name") and
-a :class:`LiveNode` on the bus, for as long as a bus run lasts (`bench run --live`,
-`bench soak --live`), or all of `bench field --live`'s rounds. The node only listens: it sends nothing and installs no kernel filter.
-
-Channels: ``/can/<MessageName>`` for every DBC message, under the recorder's topics and JSON
-schemas (:mod:`dbc.mcap_format`, docs/bus.md "MCAP logs"), decoded by the same rule, so a live
-message equals the MCAP log's record of the same frame; and ``/live/derived`` (P* vs P_elec,
-lambda, omega vs omega*, efficiency so far). ``log_time`` is the frame's receive time in ns, as
-in the log.
-
-Rate: at most ``rate_hz`` messages per second per channel (default 20, wall clock). The node
-wakes every 1 / rate_hz s, drains every frame queued on its bus, and publishes the latest frame
-of each message heard since the last round; everything in between is dropped (the MCAP recorder
-stays the source of truth). Draining in rounds instead of a Notifier wake-up per frame is what
-keeps the bench's lockstep speed (docs/live.md, docs/performance.md).
-
-Clients: any number, or none (then nothing is serialised). A client that connects late gets the
-server's ``advertise`` of every channel, with its schema. A slow or stalled client never slows
-the bench: the SDK queues at most ``backlog`` messages per client and drops the oldest beyond
-that; publishing never waits for a client.
-"""
+:func:`live_view` starts foxglove-sdk's WebSocket server (:class:`LiveServer`) and a
+:class:`LiveNode` on the bus for as long as a bus run lasts (`bench run --live`, `bench soak
+--live`) or all of `bench field --live`'s rounds. The node only listens: it sends nothing and
+installs no kernel filter. Channels: ``/can/<MessageName>`` (the recorder's topics, schemas and
+decoding, ``log_time`` the receive time [ns]) and ``/live/derived`` (P* vs P_elec [W], lambda,
+omega vs omega* [rad/s], efficiency so far); at most ``rate_hz`` messages per second per channel,
+the latest of each round. A slow or stalled client never slows the bench; an address the
+server cannot listen on raises SpecError. Rates, clients, the protocol name and the measured
+cost: docs/live.md."""
 
 from __future__ import annotations
 
