@@ -1,20 +1,12 @@
 """`bench field`: the field loop as one command (docs/cli.md "bench field").
 
-    bench field --plant K=V,... --out DIR [--rounds 4] [--round-minutes 15]
-                [--wind dryden:seed=4000] [--theta IN.json|rlmcmc] [--heldout-wind SPEC]
-                [--heldout-duration 600] [--seed 1] [--key-file KEY] [--window 150]
-                [--iterations 300] [--chains 2] [--max-windows N] [--interface NAME --channel CH]
-                [--lockstep-timeout 1] [--processes N] [--live [HOST:PORT]] [--no-progress]
-                [--json]
+    bench field --plant K=V,... --out DIR [...]
 
-Each round runs the bus in lockstep on the aged plant with the controller's theta, logging to
-DIR/round-K.mcap; identifies the twin and relearns from every log so far (as `bench relearn`
-does); scores the new theta, the nominal kw2, kw2 on the twin and the aged plant's oracle on a
-held-out wind offline; and pushes the new theta to the controller over CAN (authenticated with a
-key file) at the start of the next round's run. Writes report.md, report.json and field.png.
---live serves every round's bus to Foxglove (docs/live.md).
-Decisions: bench/field.py.
-"""
+Parses the options (docs/cli.md "bench field" lists them with their defaults and units) into a
+:class:`bench.field.FieldConfig` and runs :func:`bench.field.run_field`: rounds of lockstep bus
+runs on the aged plant, relearning on the identified twin, held-out scores and the push of each
+new theta over CAN; writes report.md, report.json and field.png into DIR. --live serves every
+round's bus to Foxglove (docs/live.md). Bad input is one line and exit status 2."""
 
 from __future__ import annotations
 
