@@ -1,19 +1,13 @@
 """Kalman estimator of (U_w, dU_w/dt, I_L, V_L, omega_r, d omega_r/dt) from the bus measurements.
 
 One constant-acceleration Kalman filter per measured signal (state: value, rate, acceleration;
-process noise: white jerk of spectral density q, filterpy's ``Q_continuous_white_noise``;
-measurement noise R = sensor sd^2 + quantum^2/12). The model is linear and time-invariant, so the
-covariance and gain sequence do not depend on the data: filterpy's ``KalmanFilter`` computes it once
-(:func:`gain_sequence`) and a numba kernel applies the identical recursion every control period,
-offline and in the CAN controller alike. ``tests/test_estimator.py`` checks the kernel against
-filterpy step by step.
-
-Tuning (per signal, q in unit^2/s^5): U_w 0.01, omega_r 1, I_L 400, V_L 400, chosen by the RMS
-error of the rate estimates against the true derivatives with default sensor noise (150 s,
-kw2): dU_w/dt 0.056 m/s^2 on the sine wind 10+2 sin(0.2 t) (true RMS 0.28) and 0.089 on
-dryden:seed=2 (true RMS 0.13; its 5 s noise holds make kinks no filter follows); d omega/dt
-0.09 rad/s^2 on both (true RMS 0.97 and 0.24). Larger q (4, 40) doubled those errors.
-"""
+process noise: white jerk of spectral density q [unit^2/s^5]; measurement noise R = sensor sd^2
++ quantum^2/12). The model is linear and time-invariant, so filterpy's ``KalmanFilter`` computes
+the gain sequence once (:func:`gain_sequence`, :func:`gain_table`) and the numba kernel
+:func:`estimator_step` applies the identical recursion every control period, offline and in the
+CAN controller alike (:class:`StateEstimator` wraps it; ``tests/test_estimator.py`` checks it
+against filterpy step by step). Outputs are in the signals' units (m/s, m/s^2, A, V, rad/s,
+rad/s^2). The tuning of q, measured: docs/learning.md "Decisions", "The estimator's tuning"."""
 
 from __future__ import annotations
 

@@ -1,19 +1,13 @@
 """The MPC controller's kernel: receding-horizon DP over rotor speed on a forecast of the wind.
 
 Every ``replan`` control periods it re-solves :func:`controller.dp.backward_pass` (the oracle's
-own kernel) over a horizon of ``n_stages`` stages of ``stage`` control periods each, on a wind
-forecast made from the controller's own estimator (controller/estimator.py) at that tick only:
-
-    U_hat(t) = U_w + dU_w/dt * min(t, ramp_s),  clipped to 0 .. WIND_MAX_M_S
-
-(``ramp_s`` = 0: persistence of the filtered U_w). Of the plan it keeps the feedback rows
-I_L_ref(omega) of the stages that cover the next ``replan`` periods; between re-plans it reads
-the row of the current stage at the measured omega_r, linear in omega, as the oracle's table
-policy does (controller/kernels.py ``_table``). It sees nothing but the estimator's output and
-the measurement of this tick, so it is causal. Layout of ``prm`` and ``st`` below; built by
-controller/mpc.py, documented with the measurements that chose the defaults in docs/learning.md
-("The causal MPC").
-"""
+kernel) over ``n_stages`` stages of ``stage`` control periods each, on a forecast made from the
+controller's own estimator at that tick only, U_hat(t) = U_w + dU_w/dt * min(t, ramp_s) [m/s],
+clipped to 0 .. WIND_MAX_M_S (``ramp_s`` = 0: persistence). Between re-plans it reads the
+current stage's feedback row I_L_ref(omega) [A] at the measured omega_r [rad/s], linear in omega,
+as the oracle's table policy does. It sees only the estimator's output and this tick's
+measurement, so it is causal; it raises nothing. Layout of ``prm`` and ``st`` below; built by
+controller/mpc.py; the defaults and their measurements: docs/learning.md "The causal MPC"."""
 
 from __future__ import annotations
 

@@ -1,18 +1,14 @@
 """The TWIN file's plant knobs and the optimal-torque law on a twin (docs/learning.md,
 "Identifying the twin" and "Relearning on the twin"; docs/cli.md, controller specs).
 
-A TWIN file (written by learner.identify.Twin) is one JSON object with ``"format": "vawt-twin"``,
-``"version": 1`` and ``"knobs"``: each variation knob of docs/plant-model.md (inertia, friction,
-cp_amp, tsr_scale) with its ``value`` (a factor on the nominal) and standard error ``se``.
-This module is the one reader of that part of the file (:func:`twin_knobs`), so the controller
-layer can build ``kw2:twin=FILE.json`` without the learner, and the learner's Twin parses and
-writes the same format through it.
-
-kw2 on a twin: with C_p'(lambda) = a C_p(lambda / s) (docs/plant-model.md, "Variation knobs"),
-the optimum moves to lambda*' = s lambda* and C_p*' = a C_p*, so the optimal-torque gain is
-K' = rho r^4 l_b a C_p* / (s lambda*)^3 = K a / s^3 [N m s^2/rad^2], and the friction the law
-subtracts is the twin's b_fr friction [N m s/rad].
-"""
+A TWIN file (written by :class:`learner.twin.Twin`) is one JSON object with ``"format":
+"vawt-twin"``, ``"version": 1`` and ``"knobs"``: each variation knob of docs/plant-model.md
+(inertia, friction, cp_amp, tsr_scale) with its ``value`` (a factor on the nominal) and standard
+error ``se``. This module is the one reader of that part (:func:`twin_knobs`), so the controller
+layer builds ``kw2:twin=FILE.json`` without the learner. :func:`kw2_twin_gain` is K' = K a / s^3
+[N m s^2/rad^2] (derivation: docs/learning.md "Relearning on the twin"); :func:`kw2_twin_policy`
+subtracts the twin's friction [N m s/rad]. A file that cannot be read, is no TWIN file, or has a
+knob missing, unknown, non-finite or out of range raises SpecError, one line."""
 
 from __future__ import annotations
 

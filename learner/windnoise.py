@@ -1,18 +1,13 @@
 """The logged windows' wind with extra anemometer noise: the perturbed inputs of SIMEX.
 
-learner.identify corrects its estimate for the anemometer noise left in the reconstructed wind
-(simulation-extrapolation, docs/learning.md "Identifying the twin"): it refits on the same windows
-with extra white noise of variance lam sd^2 added to the logged readings, and extrapolates the
-estimates to lam = -1, i.e. to no noise. For the extrapolation to be linear in lam, the noise that
-reaches the fit must grow as (1 + lam) sd^2: so the extra noise goes through the SAME zero-phase
-filter that reconstructed the windows' wind (learner.logwindows.denoise_wind; the gain computed
-once from the logged readings, never re-estimated from the noisier ones, which would narrow its
-band as the noise grows).
-
-:func:`learner.logwindows.wind_gain` and :func:`learner.logwindows.apply_gain` are the two
-halves of denoise_wind (gain from the readings' Welch spectrum; the gain applied by FFT to the
-even extension), which is their composition, so at lam = 0 the perturbed wind is the windows' own.
-"""
+learner.identify refits on the same windows with extra white noise of variance lam sd^2 [m^2/s^2]
+on the logged readings and extrapolates its estimates to lam = -1 (no noise; docs/learning.md
+"Identifying the twin", which says why the gain is not re-estimated). The extra noise goes
+through the SAME zero-phase filter that reconstructed the windows' wind, with the gain computed
+once from the logged readings (:func:`learner.logwindows.wind_gain`, applied by
+:func:`learner.logwindows.apply_gain`), so that the noise reaching the fit grows as (1 + lam)
+sd^2 and at lam = 0 the perturbed wind is the windows' own. A window with ticks without U_w
+raises SpecError."""
 
 from __future__ import annotations
 

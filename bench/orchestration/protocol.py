@@ -1,19 +1,13 @@
 """The pipe protocol between the process supervisor (processes.py) and its node processes.
 
-``python -m bench.orchestration.child --node plant|controller`` and
-``python -m bench.orchestration.recorder_child --node recorder`` (:data:`CHILD_MODULES`): one node
-as its own OS process. No multiprocessing, so `python -m bench` is never re-executed: the parent
-writes one JSON line (spec, bus, log, metadata), possibly long after it started the child (the
-children import their modules at once, then are configured one by one); the child answers
-``READY`` once its bus is open, runs until its main() returns or stdin closes / says STOP, then
-writes one line ``REPORT <json>``; stopped before its configuration, it exits quietly. A child
-that cannot start on bad input (a SpecError: its bus does not open) answers ``ERROR <message>``
-instead of ``READY`` and exits 1; the parent raises the SpecError.
-SIGINT is ignored: the supervisor stops children through stdin.
-
-The recorder has an entry module of its own so that its process loads no numba, plant or
-controller (this module and recorder_node.py only).
-"""
+``python -m bench.orchestration.child --node plant|controller`` and ``python -m
+bench.orchestration.recorder_child --node recorder`` (:data:`CHILD_MODULES`) run one node as an
+OS process, without multiprocessing (so `python -m bench` is never re-executed). The children
+import their modules at once; the parent then writes each one JSON line (spec, bus, log,
+metadata); the child answers ``READY`` once its bus is open, runs until its main() returns or
+stdin closes or says STOP, then writes ``REPORT <json>``; stopped before its configuration, it
+exits quietly. On bad input (a SpecError: its bus does not open) it answers ``ERROR <message>``
+and exits 1, and the parent raises the SpecError. SIGINT is ignored: stop goes through stdin."""
 
 from __future__ import annotations
 

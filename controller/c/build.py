@@ -1,19 +1,13 @@
 """Build the C controller node with gcc at first use (docs/c-controller.md); nothing to run by hand.
 
-The build generates two headers and compiles the sources of controller/c/ against them:
-
-* ``gen/vawt.h``, ``gen/vawt.c``: ``cantools generate_c_source`` of
-  dbc/vawt.dbc, the codec (pack, unpack, decode, range checks) of every frame (the harness
-  also packs the plant's); never edited, never committed;
-* ``gen/vawt_calib.h``: ``python -m controller.c.calib``, the Python controller's numbers.
-
-Every build lives in a folder named for a hash of its inputs (the C sources, the DBC, the Python
-modules the calibration comes from, the cantools and gcc versions, the flags), under
-``.cache/cnode/`` of the repository, so a stale build is never used and a finished one is reused
-(also by the qemu guest, which sees the host's files); a new build removes the older ones. Builds
-are made in a temporary folder and renamed into place, so two processes building at once do not
-clash.
-"""
+:func:`ensure_built` returns the :class:`Build` (the program's path) for the optimised or, with
+``sanitize``, the ASan + UBSan build, making it first if needed: ``gen/vawt.h`` and
+``gen/vawt.c`` by ``cantools generate_c_source`` of dbc/vawt.dbc (:func:`codec_command`; never
+edited, never committed), ``gen/vawt_calib.h`` by ``python -m controller.c.calib`` (the Python
+controller's numbers), then gcc. Each build lives in ``.cache/cnode/`` in a folder named for a
+hash of its inputs (:func:`input_hash`), so a stale build is never used; it is made in a
+temporary folder and renamed into place. A failed gcc or calibration raises RuntimeError with
+its output. docs/c-controller.md "Build"."""
 
 from __future__ import annotations
 
