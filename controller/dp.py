@@ -3,8 +3,8 @@
 controller/oracle.py solves it once over the whole known wind (docs/learning.md, the evaluation
 protocol's upper bound); controller/mpc.py solves it every few control periods over a short
 horizon of forecast wind (docs/learning.md, "The causal MPC"). The model, grids, protection
-handling and speed notes are in controller/oracle.py's docstring; everything here is in SI units
-(omega [rad/s], currents [A], energies [J], times [s]).
+handling and speed notes are in docs/learning.md "Decisions", "The oracle"; everything here is
+in SI units (omega [rad/s], currents [A], energies [J], times [s]).
 """
 
 from __future__ import annotations

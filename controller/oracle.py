@@ -25,7 +25,7 @@ from plant_emulator.params import PlantParams, check_memory
 
 DEFAULT_D_OMEGA = 0.1  # rad/s
 DEFAULT_D_CURRENT = 0.25  # A
-DEFAULT_SUBSTEPS = 1  # Heun steps per 10 ms control tick (see the module docstring)
+DEFAULT_SUBSTEPS = 1  # Heun steps per 10 ms control tick (docs/learning.md "The oracle")
 TABLE_BUDGET_BYTES = 200e6  # largest float64 table a Policy gets; beyond it omega is coarsened
 # Bounded work: the backward pass costs n_ticks x (speed nodes + decision nodes x currents) plant
 # evaluations. The strongest wind of the model's range (40 m/s) with the knobs' largest tip-speed

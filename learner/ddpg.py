@@ -48,7 +48,7 @@ _REFERENCE: dict = {}
 
 @dataclass
 class DdpgConfig:
-    """One DDPG training campaign; the paper's values by default (module docstring)."""
+    """One DDPG training campaign; the paper's values by default (docs/ddpg.md)."""
 
     episodes: int = 300
     episode_s: float = 10.0

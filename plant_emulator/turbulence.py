@@ -1,7 +1,7 @@
 """The random winds of the wind grammar (:mod:`plant_emulator.wind`, docs/wind.md): the paper's
 MIL-F-8785C Dryden gust and IEC 61400-1 Kaimal turbulence, each seeded and sampled at the plant
-step. Their valid ranges are the constants below; the reasons are in plant_emulator.wind's
-docstring."""
+step. Their valid ranges are the constants below; the reasons are in docs/wind.md "Valid
+ranges"."""
 
 from __future__ import annotations
 
@@ -16,13 +16,13 @@ from plant_emulator.wind_checks import WIND_MAX_M_S, check_wind_samples, require
 
 FT_M = 0.3048  # metres per foot
 
-# ---- valid ranges (inclusive; plant_emulator.wind's docstring) ---------------------------
+# ---- valid ranges (inclusive; docs/wind.md "Valid ranges") -------------------------------
 DRYDEN_V_RANGE_M_S = (1.0, WIND_MAX_M_S)  # airspeed V, the mean wind for a turbine; tau = L_u / V
 DRYDEN_W20_RANGE_M_S = (0.0, WIND_MAX_M_S)
 DRYDEN_TS_RANGE_S = (0.1, 3600.0)      # noise hold: 10 control periods .. one hour
 DRYDEN_SCALE_RANGE = (0.0, 5.0)
 KAIMAL_MEAN_RANGE_M_S = (0.5, 10.0)    # calm .. IEC 61400-2's top small-turbine class V_ave
-KAIMAL_TI_RANGE = (0.05, 0.35)         # wind.md's TI 0.1 .. 0.4 but <= 0.35 (docstring)
+KAIMAL_TI_RANGE = (0.05, 0.35)         # wind.md's TI 0.1 .. 0.4 but <= 0.35 (docs/wind.md)
 KAIMAL_Z_RANGE_M = (1.0, 150.0)
 
 # MIL-F-8785C Fig. 7 as transcribed by JSBSim (FGWinds.cpp): high-altitude sigma_u [ft/s] against

@@ -24,7 +24,7 @@ from plant_emulator.params import check_seed
 from plant_emulator.turbulence import DrydenWind, KaimalWind
 from plant_emulator.wind_checks import WIND_MAX_M_S, require, time_grid, within
 
-# ---- valid ranges of the deterministic winds (inclusive; module docstring) --------------------
+# ---- valid ranges of the deterministic winds (inclusive; docs/wind.md) -----------------------
 SINE_OMEGA_MAX_RAD_S = 10.0            # >= 60 control ticks (10 ms) per period
 FILE_MAX_FALL_M_S2 = 20.0              # a file's wind falls <= 20 m/s per s (the bus's dU_w/dt)
 
@@ -40,7 +40,7 @@ class Wind(Protocol):
 
 
 def parse_wind(spec: str) -> Wind:
-    """Build the wind a spec string names (grammar in the module docstring); SpecError if bad."""
+    """Build the wind a spec string names (grammar in docs/wind.md); SpecError if bad."""
     kind, _, args = spec.strip().partition(":")
     kind = kind.strip()
     if kind == "step":

@@ -1,5 +1,5 @@
-"""The range rule every wind obeys (docs/wind.md "Valid ranges"; the reasons are in
-:mod:`plant_emulator.wind`'s docstring): every sample within 0 .. WIND_MAX_M_S, every parameter
+"""The range rule every wind obeys (docs/wind.md "Valid ranges", with the reasons below its
+table): every sample within 0 .. WIND_MAX_M_S, every parameter
 within its range, each refusal one line naming the input, its value and the range."""
 
 from __future__ import annotations
