@@ -90,7 +90,7 @@ def controller_of(theta: str) -> str:
 
 
 def heldout(cfg: FleetConfig, new_theta: str, twin_file: str, truth: dict | None) -> dict:
-    """The held-out score (module docstring, 2.) on the twin and, with ``truth``, the true plant:
+    """The held-out score (module docstring) on the twin and, with ``truth``, the true plant:
     {plant: {``energy_J`` {controller: E_elec summed over the winds}, ``gain_vs_old``,
     ``gain_vs_kw2``, ``gain_vs_kw2_twin``}}."""
     twin_plant = Twin.load(twin_file).plant_params(PlantParams.from_knobs("", noise=True))

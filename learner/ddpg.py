@@ -216,7 +216,7 @@ def actor_document(layers, provenance: dict, scale: np.ndarray = OBS_SCALE) -> d
 
 
 def make_model(cfg: DdpgConfig, env) -> tuple[PaperDDPG, OrnsteinUhlenbeckActionNoise]:
-    """SB3's DDPG with the paper's hyper-parameters (module docstring) on ``env``."""
+    """SB3's DDPG with the paper's hyper-parameters (docs/ddpg.md) on ``env``."""
     noise = OrnsteinUhlenbeckActionNoise(mean=np.zeros(1), sigma=np.full(1, cfg.noise_sigma),
                                          theta=cfg.noise_theta, dt=0.01)
     model = PaperDDPG("MlpPolicy", env, learning_rate=cfg.actor_lr, gamma=cfg.gamma,
