@@ -1,6 +1,6 @@
-"""The fault side of `bench soak` (decisions in bench/soak.py's docstring): the fault profiles
-and their plan of :class:`~bench.orchestration.spec.Fault` s, and the accounting of lost and
-double-applied commands and of what the bench recovered from."""
+"""The fault side of `bench soak` (decisions: docs/cli.md "bench soak", "Decisions"): the fault
+profiles and their plan of :class:`~bench.orchestration.spec.Fault` s, and the accounting of
+lost and double-applied commands and of what the bench recovered from."""
 
 from __future__ import annotations
 
@@ -76,7 +76,8 @@ def _node_reports(result: dict, role: str) -> list[dict]:
 
 
 def command_accounting(result: dict, plan: list) -> dict:
-    """Lost and double-applied commands from the plant's and controllers' counters (docstring)."""
+    """Lost and double-applied commands from the plant's and controllers' counters (docs/cli.md
+    "bench soak", "Commands")."""
     plant = _node_reports(result, "plant")[0]
     ctrls = _node_reports(result, "controller")
     ticks, applied = result["ticks"], result["commands_applied"]

@@ -1,6 +1,6 @@
-"""The resource side of `bench soak` (decisions in bench/soak.py's docstring): samples of every
-node process's RSS and open file descriptors, taken by the plant's tick hook, and their growth
-from the baseline to the end."""
+"""The resource side of `bench soak` (decisions: docs/cli.md "bench soak", "Decisions"): samples
+of every node process's RSS and open file descriptors, taken by the plant's tick hook, and their
+growth from the baseline to the end."""
 
 from __future__ import annotations
 
@@ -29,7 +29,8 @@ class Sample:
 
 
 def baseline_s(duration_s: float) -> float:
-    """Simulated time [s] of the resource-growth baseline (module docstring)."""
+    """Simulated time [s] of the resource-growth baseline (docs/cli.md "bench soak",
+    "Resources")."""
     return min(3600.0, max(0.1 * duration_s, duration_s - 3600.0))
 
 

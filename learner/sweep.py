@@ -46,7 +46,8 @@ GRID_FILE = "grid.json"
 
 @dataclass(frozen=True)
 class Grid:
-    """A sweep's grid (docs/fleet.md "bench sweep"); ``plants`` are the crossed knob texts ("" nominal)."""
+    """A sweep's grid (docs/fleet.md "bench sweep"); ``plants`` are the crossed knob texts ("":
+    nominal)."""
 
     controllers: list[str]
     winds: list[str]
