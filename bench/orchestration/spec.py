@@ -2,7 +2,7 @@
 
 Light on purpose (no wind, plant or controller code): the process supervisor imports it, and
 under qemu TCG every module a process imports costs seconds. The run's scenario (the sampled
-wind) is built where a node needs it: bench/orchestration/nodes.py :func:`run_scenario`."""
+wind) is built where a node needs it: :func:`bench.orchestration.nodes.run_scenario`."""
 
 from __future__ import annotations
 
