@@ -1,12 +1,12 @@
 """`bench field`: the field loop as one command (docs/cli.md "bench field").
 
-    bench field --plant K=V,... --out DIR [...]
-
-Parses the options (docs/cli.md "bench field" lists them with their defaults and units) into a
-:class:`bench.field.FieldConfig` and runs :func:`bench.field.run_field`: rounds of lockstep bus
-runs on the aged plant, relearning on the identified twin, held-out scores and the push of each
-new theta over CAN; writes report.md, report.json and field.png into DIR. --live serves every
-round's bus to Foxglove (docs/live.md). Bad input is one line and exit status 2."""
+Each round runs the bus in lockstep on the aged plant with the controller's theta, logging to
+DIR/round-K.mcap; identifies the twin and relearns from every log so far (as `bench relearn`
+does); scores the new theta, the nominal kw2, kw2 on the twin and the aged plant's oracle on a
+held-out wind offline; and pushes the new theta to the controller over CAN (authenticated with a
+key file) at the start of the next round's run. Writes report.md, report.json and field.png.
+--live serves every round's bus to Foxglove (docs/live.md). Options and decisions: docs/cli.md
+"bench field"."""
 
 from __future__ import annotations
 

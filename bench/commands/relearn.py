@@ -1,12 +1,15 @@
 """`bench relearn`: re-train a theta on the winds of logged runs (field adaptation).
 
-    bench relearn --log FILE.mcap [--log ...] --theta IN.json|rlmcmc --out OUT.json [...]
-
-Parses the options (docs/cli.md "bench relearn" lists them with their defaults and units) into a
-:class:`learner.relearn.RelearnConfig` and runs :func:`learner.relearn.relearn`: OUT.json
-(version + 1) only if it scores at least as well as the input on the logged windows and the twin,
-else the input's values with a note; the twin beside OUT, the report in DIR. Bad input is one
-line and exit status 2. Decisions: docs/learning.md "Decisions", "Relearning" and "Log windows"."""
+Cuts the logs (`bench run --log`, rotated parts included) into windows of --window S seconds of
+simulated time, skips windows with missing ticks, safe-law or protection, identifies the twin
+from those windows (--twin identify, the default; nominal: the learner's own model; TWIN.json: a
+saved twin), runs --chains RL-MCMC chains from the input theta on the logged winds (sensor noise
+removed) rolling out the twin, and writes OUT.json (version + 1) only if it scores at least as
+well as the input on those windows and that twin; otherwise OUT holds the input's values, with
+a note. The twin goes beside OUT (OUT's name + ".twin.json"); the report scores the nominal kw2
+and kw2 on the twin beside the thetas. Report (JSON, PNGs, chains) in DIR, default OUT's name +
+".report". --engine ray runs the chains as Ray tasks (docs/fleet.md); the theta is the same.
+Options: docs/cli.md "bench relearn"; decisions: docs/learning.md "Decisions"."""
 
 from __future__ import annotations
 

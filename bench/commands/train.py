@@ -1,12 +1,16 @@
 """`bench train`: the RL-MCMC training stages (pseudo-marginal MH over the RBF policy weights),
 or with --algo ddpg the paper's DDPG baseline (stable-baselines3 on the VAWT-v0 env).
 
-    bench train --stage 1|2|3|4|all [...]
-    bench train --algo ddpg [...]
-
-Parses the options (docs/cli.md "bench train": every option, the stages' winds and starting
-thetas, the files written) and runs learner/train.py's stages or learner/ddpg.py's training;
-``--ship`` copies the results to controller/data/. Bad input is one line and exit status 2."""
+Stage 1: step 8 m/s, 150 s, from theta_S0. Stage 2: sine 10 + 2 sin(0.2 t), 150 s, from theta_S1
+(this run's, else --init, else DIR/theta_S1.json, else the shipped one). Stage 3: site adaptation
+from theta_S2 on training winds (Dryden and Kaimal seeds >= 1000). Stage 4: capturing the gusts,
+the rich RBF with the energy reward on gusty training winds, from the rich RBF fitted to the causal
+MPC's law (DIR/imitation_S4.json and .png). Writes DIR/theta_S<k>.json, chains_S<k>.npz,
+diagnostics_S<k>.json and trace_S<k>.png; --ship also copies the theta files to
+controller/data/ (what `--controller rlmcmc` uses). --algo ddpg writes DIR/ddpg_actor.json and
+ddpg_training.json; --ship copies the actor to controller/data/ (`--controller ddpg`); docs/ddpg.md.
+--engine ray runs the MH chains as Ray tasks (docs/fleet.md); the thetas are the same.
+Options: docs/cli.md "bench train"."""
 
 from __future__ import annotations
 
