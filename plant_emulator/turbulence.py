@@ -192,18 +192,31 @@ class KaimalWind:
 
     def psd(self, f_hz: np.ndarray) -> np.ndarray:
         """One-sided Kaimal spectrum S(f) [m^2/s^2/Hz] at frequencies f_hz [Hz]."""
-        t_l = self.length_m / self.mean
-        return 4.0 * self.sigma_m_s**2 * t_l / (1.0 + 6.0 * np.asarray(f_hz) * t_l) ** (5.0 / 3.0)
+        return kaimal_psd(f_hz, self.sigma_m_s, self.length_m, self.mean)
 
     def sample(self, duration_s: float, dt_s: float) -> np.ndarray:
         """mean + u'(t_k) [m/s], clipped at 0; SpecError if it exceeds WIND_MAX_M_S."""
         n = len(time_grid(self.spec, duration_s, dt_s))
-        period = scipy.fft.next_fast_len(n, real=True)
-        f = scipy.fft.rfftfreq(period, dt_s)[1:]
-        amplitude = np.sqrt(2.0 * self.psd(f) / (period * dt_s))
-        if period % 2 == 0:
-            amplitude[-1] = 0.0  # the Nyquist bin cannot carry a random phase
-        phase = np.random.default_rng(self.seed).uniform(0.0, 2.0 * np.pi, len(f))
-        spectrum = np.concatenate(([0.0], 0.5 * period * amplitude * np.exp(1j * phase)))
-        u = np.maximum(self.mean + scipy.fft.irfft(spectrum, period)[:n], 0.0)
+        u_prime = kaimal_fluctuation(n, dt_s, self.sigma_m_s, self.length_m, self.mean, self.seed)
+        u = np.maximum(self.mean + u_prime, 0.0)
         return check_wind_samples(f"wind {self.spec!r}", u, dt_s)
+
+
+def kaimal_psd(f_hz: np.ndarray, sigma_m_s: float, length_m: float, mean_m_s: float) -> np.ndarray:
+    """One-sided Kaimal spectrum S(f) = 4 sigma^2 (L/U) / (1 + 6 f L/U)^(5/3) [m^2/s^2/Hz]."""
+    t_l = length_m / mean_m_s
+    return 4.0 * sigma_m_s**2 * t_l / (1.0 + 6.0 * np.asarray(f_hz) * t_l) ** (5.0 / 3.0)
+
+
+def kaimal_fluctuation(n: int, dt_s: float, sigma_m_s: float, length_m: float, mean_m_s: float,
+                       seed: int) -> np.ndarray:
+    """n samples u'(k dt_s) [m/s] of zero-mean Kaimal turbulence (:func:`kaimal_psd`), by the
+    inverse FFT with seeded random phases of :class:`KaimalWind` (docs/wind.md "kaimal")."""
+    period = scipy.fft.next_fast_len(n, real=True)
+    f = scipy.fft.rfftfreq(period, dt_s)[1:]
+    amplitude = np.sqrt(2.0 * kaimal_psd(f, sigma_m_s, length_m, mean_m_s) / (period * dt_s))
+    if period % 2 == 0:
+        amplitude[-1] = 0.0  # the Nyquist bin cannot carry a random phase
+    phase = np.random.default_rng(seed).uniform(0.0, 2.0 * np.pi, len(f))
+    spectrum = np.concatenate(([0.0], 0.5 * period * amplitude * np.exp(1j * phase)))
+    return scipy.fft.irfft(spectrum, period)[:n]
