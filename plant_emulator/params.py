@@ -55,6 +55,7 @@ class PlantParams:
     b_fr_nms_rad: float = 0.02
     rho_kg_m3: float = 1.2
     u_floor_m_s: float = 0.1
+    hub_height_m: float = 10.0  # the rotor's centre above ground: the IEC winds' z_hub
     # generator, rectifier, load (ASSUMED values of the spec)
     k_t_nm_a: float = 1.0
     pole_pairs: int = 4
@@ -117,8 +118,9 @@ class PlantParams:
         return plant if noise else plant.without_noise()
 
     def with_knobs(self, text: str) -> "PlantParams":
-        """Apply ``--plant K=V,...``: the variation knobs cp_amp, tsr_scale, friction, inertia,
-        each at most once and within :data:`KNOB_RANGES`; SpecError (one line) otherwise."""
+        """Apply ``--plant K=V,...``: the variation knobs cp_amp, tsr_scale, friction, inertia
+        within :data:`KNOB_RANGES` and the start knob omega0_rad_s within :data:`START_RANGES`,
+        each at most once; SpecError (one line) otherwise."""
         if not text:
             return self
         changes: dict[str, float] = {}
@@ -127,15 +129,21 @@ class PlantParams:
             key = key.strip()
             if not sep or not key:
                 raise SpecError(f"plant knob '{item}': expected KEY=VALUE")
-            if key not in KNOB_RANGES:
-                raise SpecError(f"unknown plant knob '{key}' (knobs: {', '.join(KNOB_RANGES)})")
+            if key not in KNOB_RANGES and key not in START_RANGES:
+                raise SpecError(f"unknown plant knob '{key}' "
+                                f"(knobs: {', '.join([*KNOB_RANGES, *START_RANGES])})")
             if key in changes:
                 raise SpecError(f"plant knob '{key}' given twice")
             try:
                 changes[key] = float(value)
             except ValueError:
                 raise SpecError(f"plant knob '{key}': '{value.strip()}' is not a number") from None
-        return dataclasses.replace(self, **changes)  # __post_init__ checks the ranges
+            if key in START_RANGES and not (START_RANGES[key][0] <= changes[key]
+                                            <= START_RANGES[key][1]):
+                lo, hi = START_RANGES[key]
+                raise SpecError(f"plant knob '{key}': {changes[key]:g} is outside its valid range "
+                                f"{lo:g} .. {hi:g} ({KNOB_MEANINGS[key]})")
+        return dataclasses.replace(self, **changes)  # __post_init__ checks KNOB_RANGES
 
     def without_noise(self) -> "PlantParams":
         return dataclasses.replace(self, noise=SensorNoise(0.0, 0.0, 0.0, 0.0))
@@ -189,6 +197,17 @@ def p_star_w(u_m_s: np.ndarray | float, plant: PlantParams | None = None) -> np.
     return p.rho_kg_m3 * CP_STAR * p.r_r_m * p.l_b_m * np.asarray(u_m_s, dtype=float) ** 3
 
 
+def rated_wind_m_s(p: PlantParams | None = None) -> float:
+    """Rated wind U_r [m/s] of the NOMINAL model: the lowest wind at which the optimum (lambda*)
+    needs the load-current limit, rho r_r^2 l_b U^2 C_p*/lambda* = b_fr lambda* U / r_r + K_t I_max
+    (the steady rotor equation at lambda*)."""
+    p = p or PlantParams()
+    a = p.rho_kg_m3 * p.r_r_m**2 * p.l_b_m * CP_STAR / LAMBDA_STAR
+    b = p.b_fr_nms_rad * LAMBDA_STAR / p.r_r_m
+    c = p.k_t_nm_a * p.i_max_a
+    return (b + math.sqrt(b * b + 4.0 * a * c)) / (2.0 * a)
+
+
 def kw2_gain(p: PlantParams | None = None) -> float:
     """Optimal-torque gain K = rho r^4 l_b C_p* / lambda*^3 of the NOMINAL model [N m s^2/rad^2]."""
     p = p or PlantParams()
@@ -207,7 +226,12 @@ KNOB_RANGES = {
     "friction": (0.1, 10.0),             # b_fr from 0.002 to 0.2 N m s/rad
     "inertia": (0.5, 2.0),               # J_r from 1 to 4 kg m^2
 }
+# The start knob: the rotor speed a run starts from (0 = standstill; nominal omega0_rad_s = 1),
+# at most the overspeed trip. Checked by --plant only: code (relearn windows, tests) starts runs
+# from logged or chosen states directly.
+START_RANGES = {"omega0_rad_s": (0.0, PlantParams().omega_trip_rad_s)}
 KNOB_MEANINGS = {
+    "omega0_rad_s": "the rotor speed at t = 0 [rad/s], 0 = standstill",
     "cp_amp": "C_p amplitude a, up to the Betz limit 16/27 over C_p*",
     "tsr_scale": "tip-speed-ratio scale s",
     "friction": "factor on b_fr",
