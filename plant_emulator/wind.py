@@ -20,13 +20,22 @@ from typing import Protocol
 import numpy as np
 
 from dbc.errors import SpecError
-from plant_emulator.params import check_seed
+from plant_emulator.iec_wind import IecWind
 from plant_emulator.turbulence import DrydenWind, KaimalWind
-from plant_emulator.wind_checks import WIND_MAX_M_S, require, time_grid, within
+from plant_emulator.wind_checks import (
+    WIND_MAX_M_S,
+    keyword_values,
+    parse_number,
+    parse_seed,
+    require,
+    time_grid,
+    within,
+)
 
 # ---- valid ranges of the deterministic winds (inclusive; docs/wind.md) -----------------------
 SINE_OMEGA_MAX_RAD_S = 10.0            # >= 60 control ticks (10 ms) per period
 FILE_MAX_FALL_M_S2 = 20.0              # a file's wind falls <= 20 m/s per s (the bus's dU_w/dt)
+RAMP_MAX_RATE_M_S2 = FILE_MAX_FALL_M_S2  # a ramp's rate, either way (the same bound)
 
 
 class Wind(Protocol):
@@ -47,58 +56,38 @@ def parse_wind(spec: str) -> Wind:
         return StepWind(spec, *_positional(spec, args, ("the amplitude",)))
     if kind == "sine":
         return SineWind(spec, *_positional(spec, args, ("mean", "amp", "omega")))
+    if kind == "ramp":
+        return RampWind(spec, *_positional(spec, args, ("from", "to", "rate"), ("t0",)))
     if kind == "dryden":
         return DrydenWind(spec, **_keywords(spec, args, DrydenWind))
     if kind == "kaimal":
         return KaimalWind(spec, **_keywords(spec, args, KaimalWind))
+    if kind == "iec":
+        return IecWind.parse(spec, args)
     if kind == "file":
         return FileWind.load(spec, args.strip())
-    raise SpecError(f"wind spec {spec!r}: unknown kind {kind!r} (kinds: step, sine, dryden, "
-                    "kaimal, file)")
+    raise SpecError(f"wind spec {spec!r}: unknown kind {kind!r} (kinds: step, sine, ramp, "
+                    "dryden, kaimal, iec, file)")
 
 
-def _number(spec: str, name: str, text: str) -> float:
-    """A finite float parsed from ``text``, else SpecError naming the spec and the parameter."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise SpecError(f"wind spec {spec!r}: {name} {text.strip()!r} is not a number") from None
-    if not math.isfinite(value):
-        raise SpecError(f"wind spec {spec!r}: {name} must be finite, got {text.strip()!r}")
-    return value
-
-
-def _seed(spec: str, text: str) -> int:
-    """An integer seed 0 .. SEED_MAX parsed from ``text`` (plant_emulator.params.check_seed)."""
-    try:
-        return check_seed(text.strip())
-    except SpecError as exc:
-        raise SpecError(f"wind spec {spec!r}: {exc}") from None
-
-
-def _positional(spec: str, args: str, names: tuple[str, ...]) -> list[float]:
-    """One comma-separated number per name, in order."""
+def _positional(spec: str, args: str, names: tuple[str, ...],
+                optional: tuple[str, ...] = ()) -> list[float]:
+    """One comma-separated number per name, in order, then at most one per optional name."""
     items = args.split(",") if args.strip() else []
-    if len(items) != len(names):
-        raise SpecError(f"wind spec {spec!r}: expected {len(names)} comma-separated number(s) "
-                        f"({', '.join(names)}), got {len(items)}")
-    return [_number(spec, name, item) for name, item in zip(names, items)]
+    if not len(names) <= len(items) <= len(names) + len(optional):
+        count = f"{len(names)} .. {len(names) + len(optional)}" if optional else f"{len(names)}"
+        listed = ", ".join(names) + "".join(f"[, {name}]" for name in optional)
+        raise SpecError(f"wind spec {spec!r}: expected {count} comma-separated number(s) "
+                        f"({listed}), got {len(items)}")
+    return [parse_number(spec, name, item) for name, item in zip(names + optional, items)]
 
 
 def _keywords(spec: str, args: str, cls: type) -> dict[str, float | int]:
     """``KEY=VALUE`` items checked against the fields of ``cls`` (all but ``spec``)."""
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init and f.name != "spec"}
-    values: dict[str, float | int] = {}
-    for item in args.split(",") if args.strip() else []:
-        key, eq, text = item.partition("=")
-        key = key.strip()
-        if not eq:
-            raise SpecError(f"wind spec {spec!r}: expected KEY=VALUE, got {item.strip()!r}")
-        if key not in fields:
-            raise SpecError(f"wind spec {spec!r}: unknown key {key!r} (keys: {', '.join(fields)})")
-        if key in values:
-            raise SpecError(f"wind spec {spec!r}: key {key!r} given twice")
-        values[key] = _seed(spec, text) if key == "seed" else _number(spec, key, text)
+    values: dict[str, float | int] = keyword_values(
+        spec, args.split(",") if args.strip() else [], tuple(fields),
+        lambda key, text: parse_seed(spec, text) if key == "seed" else parse_number(spec, key, text))
     missing = [name for name, f in fields.items()
                if f.default is dataclasses.MISSING and name not in values]
     if missing:
@@ -142,6 +131,32 @@ class SineWind:
         """mean + amp sin(omega t_k) [m/s] (clipped at 0 against rounding)."""
         t = time_grid(self.spec, duration_s, dt_s)
         return np.maximum(self.mean + self.amp * np.sin(self.omega * t), 0.0)
+
+
+@dataclass(frozen=True)
+class RampWind:
+    """U = u_from [m/s] until t0 [s], then a straight line at ``rate`` [m/s per s] to u_to, held."""
+
+    spec: str
+    u_from: float
+    u_to: float
+    rate: float
+    t0: float = 0.0
+
+    def __post_init__(self) -> None:
+        within(self.spec, "from", self.u_from, 0.0, WIND_MAX_M_S, "m/s")
+        within(self.spec, "to", self.u_to, 0.0, WIND_MAX_M_S, "m/s")
+        require(self.spec, "rate", self.rate, 0.0 < self.rate <= RAMP_MAX_RATE_M_S2,
+                 f"> 0 and <= {RAMP_MAX_RATE_M_S2:g} m/s per s")
+        require(self.spec, "t0", self.t0, self.t0 >= 0.0, ">= 0 s")
+
+    def sample(self, duration_s: float, dt_s: float) -> np.ndarray:
+        """The ramp at t_k [m/s]; SpecError if t0 lies beyond the run's duration_s."""
+        t = time_grid(self.spec, duration_s, dt_s)
+        require(self.spec, "t0", self.t0, self.t0 <= duration_s,
+                 f"within the run's 0 .. {duration_s:g} s")
+        rise = np.clip(self.rate * (t - self.t0), 0.0, abs(self.u_to - self.u_from))
+        return self.u_from + math.copysign(1.0, self.u_to - self.u_from) * rise
 
 
 @dataclass(frozen=True, eq=False)

@@ -5,10 +5,14 @@ within its range, each refusal one line naming the input, its value and the rang
 from __future__ import annotations
 
 import math
+from typing import Callable, TypeVar
 
 import numpy as np
 
 from dbc.errors import SpecError
+from plant_emulator.params import check_seed
+
+T = TypeVar("T")
 
 WIND_MAX_M_S = 40.0                    # every sample of every wind: 0 .. 40 m/s
 
@@ -46,3 +50,40 @@ def time_grid(spec: str, duration_s: float, dt_s: float) -> np.ndarray:
     if not (math.isfinite(dt_s) and dt_s > 0):
         raise SpecError(f"wind {spec!r}: dt_s must be a finite number > 0, got {dt_s!r}")
     return np.arange(round(duration_s / dt_s) + 1) * float(dt_s)
+
+
+def parse_number(spec: str, name: str, text: str) -> float:
+    """A finite float parsed from ``text``, else SpecError naming the spec and the parameter."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise SpecError(f"wind spec {spec!r}: {name} {text.strip()!r} is not a number") from None
+    if not math.isfinite(value):
+        raise SpecError(f"wind spec {spec!r}: {name} must be finite, got {text.strip()!r}")
+    return value
+
+
+def parse_seed(spec: str, text: str) -> int:
+    """An integer seed 0 .. SEED_MAX parsed from ``text`` (plant_emulator.params.check_seed)."""
+    try:
+        return check_seed(text.strip())
+    except SpecError as exc:
+        raise SpecError(f"wind spec {spec!r}: {exc}") from None
+
+
+def keyword_values(spec: str, items: list[str], keys: tuple[str, ...],
+                   convert: Callable[[str, str], T]) -> dict[str, T]:
+    """``KEY=VALUE`` items as {key: convert(key, value text)}, each key one of ``keys`` and at
+    most once, else SpecError naming the spec and the item (items checked in order)."""
+    values: dict[str, T] = {}
+    for item in items:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        if not eq:
+            raise SpecError(f"wind spec {spec!r}: expected KEY=VALUE, got {item.strip()!r}")
+        if key not in keys:
+            raise SpecError(f"wind spec {spec!r}: unknown key {key!r} (keys: {', '.join(keys)})")
+        if key in values:
+            raise SpecError(f"wind spec {spec!r}: key {key!r} given twice")
+        values[key] = convert(key, text)
+    return values
