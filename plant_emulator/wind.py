@@ -1,7 +1,8 @@
 """Wind profiles U_w(t) [m/s] sampled at the plant step (docs/wind.md).
 
 :func:`parse_wind` builds a wind from a spec string (``step:A``, ``sine:MEAN,AMP,OMEGA``,
-``dryden[:KEY=V,...]``, ``kaimal:KEY=V,...``, ``file:PATH``; grammar, keys and defaults in
+``ramp:FROM,TO,RATE[,T0]``, ``dryden[:KEY=V,...]``, ``kaimal:KEY=V,...``,
+``iec:COND,KEY=V,...`` (plant_emulator.iec_wind), ``file:PATH``; grammar, keys and defaults in
 docs/wind.md "Spec grammar"); ``sample(duration_s, dt_s)`` returns the float64 array U_w(k dt)
 [m/s] for k = 0 .. round(duration_s / dt_s), clipped at 0, the same values on every call (random
 winds re-seed numpy's PCG64 each time). A bad spec, a bad CSV file or a value outside the valid
