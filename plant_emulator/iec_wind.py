@@ -1,12 +1,13 @@
-"""The IEC wind conditions of the wind grammar (docs/wind.md "iec: the standard's wind
-conditions"): NTM and ETM turbulence on the Kaimal spectrum, the extreme operating gust (EOG),
-the extreme coherent gust (ECD, its speed part: a VAWT has no yaw) and the steady extreme wind
-(EWM), for the small-turbine classes of IEC 61400-2 at the plant's hub height and rotor diameter.
+"""The IEC wind conditions of the wind grammar (docs/wind.md "iec"): U_w(t) [m/s] at hub height
+of the NTM and ETM turbulence (on the Kaimal synthesis of plant_emulator.turbulence), the extreme
+operating gust (EOG), the extreme coherent gust (ECD, its speed part: a VAWT has no yaw) and the
+steady extreme wind (EWM), for the small-turbine classes of IEC 61400-2, with the rotor diameter
+and hub height of plant_emulator.params.PlantParams.
 
-Spec: ``iec:COND,KEY=V,...`` with COND one of ntm, etm, eog, ecd, ewm; the keys of each condition
-are in IecWind.KEYS. The class table (CLASSES), the two turbulence forms (FORMS), the constants
-and ranges below are the only definition of each; docs/wind.md gives their editions.
-"""
+``iec:COND,KEY=V,...`` (COND one of CONDITIONS, keys IecWind.KEYS) builds an :class:`IecWind`;
+a bad spec, a value outside its range (the constants below) or a transient that does not fit the
+run raises SpecError, one line naming the input. CLASSES is the one class table; the formulas
+and their editions are in docs/wind.md."""
 
 from __future__ import annotations
 

@@ -86,9 +86,10 @@ def _positional(spec: str, args: str, names: tuple[str, ...],
 def _keywords(spec: str, args: str, cls: type) -> dict[str, float | int]:
     """``KEY=VALUE`` items checked against the fields of ``cls`` (all but ``spec``)."""
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init and f.name != "spec"}
-    values: dict[str, float | int] = keyword_values(
-        spec, args.split(",") if args.strip() else [], tuple(fields),
-        lambda key, text: parse_seed(spec, text) if key == "seed" else parse_number(spec, key, text))
+    def convert(key: str, text: str) -> float | int:
+        return parse_seed(spec, text) if key == "seed" else parse_number(spec, key, text)
+
+    values = keyword_values(spec, args.split(",") if args.strip() else [], tuple(fields), convert)
     missing = [name for name, f in fields.items()
                if f.default is dataclasses.MISSING and name not in values]
     if missing:

@@ -155,7 +155,7 @@ def test_plant_geometry_comes_from_the_plant_parameters() -> None:
 
 
 def test_start_from_standstill() -> None:
-    """--plant omega0_rad_s=0 starts the rotor at rest; it starts itself in the ramp (C_q(0) > 0)."""
+    """--plant omega0_rad_s=0 starts the rotor at rest; it starts itself (C_q(0) > 0)."""
     plant = PlantParams.from_knobs("omega0_rad_s=0", noise=False)
     run = Scenario("ramp:0,8,0.5", 40, plant).run("kw2", record=True)
     assert run.column("omega_rad_s")[0] == 0.0
@@ -197,7 +197,8 @@ BAD = [
     ("iec:ntm,class=II,v_hub=10,form=61400-3", "unknown form '61400-3' (forms: 61400-2, 61400-1)"),
     ("iec:eog,class=II,v_hub=10,years=10", "years must be 1 or 50, got 10"),
     ("iec:eog,class=II,v_hub=10,form=61400-1,years=50", "years must be 1 with form=61400-1"),
-    ("iec:edc,class=II,v_hub=10", "unknown IEC condition 'edc' (conditions: ntm, etm, eog, ecd, ewm)"),
+    ("iec:edc,class=II,v_hub=10",
+     "unknown IEC condition 'edc' (conditions: ntm, etm, eog, ecd, ewm)"),
     ("iec:ewm,class=I", "the generated wind reaches 56 m/s"),
     ("gust:10", "unknown kind 'gust' (kinds: step, sine, ramp, dryden, kaimal, iec, file)"),
 ]
