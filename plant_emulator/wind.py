@@ -1,49 +1,14 @@
 """Wind profiles U_w(t) [m/s] sampled at the plant step (docs/wind.md).
 
-A wind is a plain object built from a spec string by :func:`parse_wind`; ``sample(duration_s,
-dt_s)`` returns the float64 array U_w(k dt) for k = 0 .. round(duration_s / dt_s), clipped at 0.
-Every call with the same arguments returns the same values: random winds re-seed
-``numpy.random.default_rng(seed)`` on each call (the stream is numpy's PCG64, identical on every
-machine for a given numpy version).
-
-Spec grammar (``KIND[:ARGS]``; spaces around items are ignored; keys may come in any order, at
-most once)::
-
-    step:A                    U = A from t = 0 (m/s)
-    sine:MEAN,AMP,OMEGA       U = MEAN + AMP sin(OMEGA t) (m/s, m/s, rad/s; AMP <= MEAN, so the
-                              wind never goes negative)
-    dryden[:KEY=V,...]        MIL-F-8785C longitudinal Dryden gust, scaled and offset;
-                              keys and defaults (the paper's setting): seed=0, h_m=970 (altitude),
-                              v_m_s=9 (airspeed), w20=15 (wind at 20 ft, m/s), prob=1e-2
-                              (probability of exceedance of the high-altitude intensity, one of
-                              2e-1 1e-1 1e-2 1e-3 1e-4 1e-5 1e-6), ts=5 (band-limited noise sample
-                              time, s), scale=0.7, offset=8 (m/s)
-    kaimal:KEY=V,...          IEC 61400-1 Kaimal longitudinal turbulence; keys mean (m/s) and ti
-                              (0.05 .. 0.35) are required, z=10 (hub height, m) and seed=0 optional
-    file:PATH                 CSV file with header ``t,u`` (s, m/s); PATH is the rest of the spec
-
-Decisions:
-
-- A missing seed means seed=0 (still reproducible); ``dryden`` alone is the paper's wind.
-- Dryden altitudes must lie within 10 .. 80000 ft (3.048 .. 24384 m): the low-altitude formulas of
-  MIL-F-8785C start at 10 ft and the high-altitude table ends at 80000 ft. The band-limited noise
-  is held for round(ts / dt) plant steps (at least one).
-- A Kaimal record holds the spectrum between about 1 / duration and the Nyquist frequency only, so
-  its standard deviation falls short of TI * mean for short records (about 2 % for 600 s at
-  mean = 8 m/s, z = 10 m).
-- A file's columns are found by header name (other columns are ignored), blank lines are skipped,
-  and the first and last values are held before the first and after the last time.
-- Valid ranges (the constants below, in plant_emulator.turbulence and in
-  plant_emulator.wind_checks; docs/wind.md "Valid ranges"): every sample of every wind
-  lies within 0 .. WIND_MAX_M_S = 40 m/s; every parameter has its range, and a random wind is
-  checked again after generation (a big scale or intensity can leave the range). Anything outside
-  is refused with one line naming the input, its value and the range. A wind may fall at any
-  rate: a file's rows are bounded in value only. Where a fall leaves the rotor fast in a nearly
-  calm wind, the tip-speed ratio goes beyond the C_p fit and the model continues with the
-  rotor's lift and blade drag (docs/plant-model.md, "Beyond the fit"). The sine, Dryden and Kaimal
-  bounds date from before that extension, when the fit's lambda^5 torque broke the explicit step
-  there; they are kept as they were measured.
-"""
+:func:`parse_wind` builds a wind from a spec string (``step:A``, ``sine:MEAN,AMP,OMEGA``,
+``ramp:FROM,TO,RATE[,T0]``, ``dryden[:KEY=V,...]``, ``kaimal:KEY=V,...``,
+``iec:COND,KEY=V,...`` (plant_emulator.iec_wind), ``file:PATH``; grammar, keys and defaults in
+docs/wind.md "Spec grammar"); ``sample(duration_s, dt_s)`` returns the float64 array U_w(k dt)
+[m/s] for k = 0 .. round(duration_s / dt_s), clipped at 0, the same values on every call (random
+winds re-seed numpy's PCG64 each time). A bad spec, a bad CSV file or a value outside the valid
+ranges (the constants here, in plant_emulator.turbulence and plant_emulator.wind_checks;
+docs/wind.md "Valid ranges", which says why each range holds) raises SpecError, one line naming
+the input, its value and the range."""
 
 from __future__ import annotations
 
@@ -56,12 +21,21 @@ from typing import Protocol
 import numpy as np
 
 from dbc.errors import SpecError
-from plant_emulator.params import check_seed
+from plant_emulator.iec_wind import IecWind
 from plant_emulator.turbulence import DrydenWind, KaimalWind
-from plant_emulator.wind_checks import WIND_MAX_M_S, require, time_grid, within
+from plant_emulator.wind_checks import (
+    WIND_MAX_M_S,
+    keyword_values,
+    parse_number,
+    parse_seed,
+    require,
+    time_grid,
+    within,
+)
 
-# ---- valid ranges of the deterministic winds (inclusive; module docstring) --------------------
+# ---- valid ranges of the deterministic winds (inclusive; docs/wind.md) -----------------------
 SINE_OMEGA_MAX_RAD_S = 10.0            # >= 60 control ticks (10 ms) per period
+RAMP_MAX_RATE_M_S2 = 20.0              # a ramp's rate, either way (the bus's dU_w/dt range)
 
 
 class Wind(Protocol):
@@ -75,65 +49,46 @@ class Wind(Protocol):
 
 
 def parse_wind(spec: str) -> Wind:
-    """Build the wind a spec string names (grammar in the module docstring); SpecError if bad."""
+    """Build the wind a spec string names (grammar in docs/wind.md); SpecError if bad."""
     kind, _, args = spec.strip().partition(":")
     kind = kind.strip()
     if kind == "step":
         return StepWind(spec, *_positional(spec, args, ("the amplitude",)))
     if kind == "sine":
         return SineWind(spec, *_positional(spec, args, ("mean", "amp", "omega")))
+    if kind == "ramp":
+        return RampWind(spec, *_positional(spec, args, ("from", "to", "rate"), ("t0",)))
     if kind == "dryden":
         return DrydenWind(spec, **_keywords(spec, args, DrydenWind))
     if kind == "kaimal":
         return KaimalWind(spec, **_keywords(spec, args, KaimalWind))
+    if kind == "iec":
+        return IecWind.parse(spec, args)
     if kind == "file":
         return FileWind.load(spec, args.strip())
-    raise SpecError(f"wind spec {spec!r}: unknown kind {kind!r} (kinds: step, sine, dryden, "
-                    "kaimal, file)")
+    raise SpecError(f"wind spec {spec!r}: unknown kind {kind!r} (kinds: step, sine, ramp, "
+                    "dryden, kaimal, iec, file)")
 
 
-def _number(spec: str, name: str, text: str) -> float:
-    """A finite float parsed from ``text``, else SpecError naming the spec and the parameter."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise SpecError(f"wind spec {spec!r}: {name} {text.strip()!r} is not a number") from None
-    if not math.isfinite(value):
-        raise SpecError(f"wind spec {spec!r}: {name} must be finite, got {text.strip()!r}")
-    return value
-
-
-def _seed(spec: str, text: str) -> int:
-    """An integer seed 0 .. SEED_MAX parsed from ``text`` (plant_emulator.params.check_seed)."""
-    try:
-        return check_seed(text.strip())
-    except SpecError as exc:
-        raise SpecError(f"wind spec {spec!r}: {exc}") from None
-
-
-def _positional(spec: str, args: str, names: tuple[str, ...]) -> list[float]:
-    """One comma-separated number per name, in order."""
+def _positional(spec: str, args: str, names: tuple[str, ...],
+                optional: tuple[str, ...] = ()) -> list[float]:
+    """One comma-separated number per name, in order, then at most one per optional name."""
     items = args.split(",") if args.strip() else []
-    if len(items) != len(names):
-        raise SpecError(f"wind spec {spec!r}: expected {len(names)} comma-separated number(s) "
-                        f"({', '.join(names)}), got {len(items)}")
-    return [_number(spec, name, item) for name, item in zip(names, items)]
+    if not len(names) <= len(items) <= len(names) + len(optional):
+        count = f"{len(names)} .. {len(names) + len(optional)}" if optional else f"{len(names)}"
+        listed = ", ".join(names) + "".join(f"[, {name}]" for name in optional)
+        raise SpecError(f"wind spec {spec!r}: expected {count} comma-separated number(s) "
+                        f"({listed}), got {len(items)}")
+    return [parse_number(spec, name, item) for name, item in zip(names + optional, items)]
 
 
 def _keywords(spec: str, args: str, cls: type) -> dict[str, float | int]:
     """``KEY=VALUE`` items checked against the fields of ``cls`` (all but ``spec``)."""
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init and f.name != "spec"}
-    values: dict[str, float | int] = {}
-    for item in args.split(",") if args.strip() else []:
-        key, eq, text = item.partition("=")
-        key = key.strip()
-        if not eq:
-            raise SpecError(f"wind spec {spec!r}: expected KEY=VALUE, got {item.strip()!r}")
-        if key not in fields:
-            raise SpecError(f"wind spec {spec!r}: unknown key {key!r} (keys: {', '.join(fields)})")
-        if key in values:
-            raise SpecError(f"wind spec {spec!r}: key {key!r} given twice")
-        values[key] = _seed(spec, text) if key == "seed" else _number(spec, key, text)
+    def convert(key: str, text: str) -> float | int:
+        return parse_seed(spec, text) if key == "seed" else parse_number(spec, key, text)
+
+    values = keyword_values(spec, args.split(",") if args.strip() else [], tuple(fields), convert)
     missing = [name for name, f in fields.items()
                if f.default is dataclasses.MISSING and name not in values]
     if missing:
@@ -177,6 +132,32 @@ class SineWind:
         """mean + amp sin(omega t_k) [m/s] (clipped at 0 against rounding)."""
         t = time_grid(self.spec, duration_s, dt_s)
         return np.maximum(self.mean + self.amp * np.sin(self.omega * t), 0.0)
+
+
+@dataclass(frozen=True)
+class RampWind:
+    """U = u_from [m/s] until t0 [s], then a straight line at ``rate`` [m/s per s] to u_to, held."""
+
+    spec: str
+    u_from: float
+    u_to: float
+    rate: float
+    t0: float = 0.0
+
+    def __post_init__(self) -> None:
+        within(self.spec, "from", self.u_from, 0.0, WIND_MAX_M_S, "m/s")
+        within(self.spec, "to", self.u_to, 0.0, WIND_MAX_M_S, "m/s")
+        require(self.spec, "rate", self.rate, 0.0 < self.rate <= RAMP_MAX_RATE_M_S2,
+                 f"> 0 and <= {RAMP_MAX_RATE_M_S2:g} m/s per s")
+        require(self.spec, "t0", self.t0, self.t0 >= 0.0, ">= 0 s")
+
+    def sample(self, duration_s: float, dt_s: float) -> np.ndarray:
+        """The ramp at t_k [m/s]; SpecError if t0 lies beyond the run's duration_s."""
+        t = time_grid(self.spec, duration_s, dt_s)
+        require(self.spec, "t0", self.t0, self.t0 <= duration_s,
+                 f"within the run's 0 .. {duration_s:g} s")
+        rise = np.clip(self.rate * (t - self.t0), 0.0, abs(self.u_to - self.u_from))
+        return self.u_from + math.copysign(1.0, self.u_to - self.u_from) * rise
 
 
 @dataclass(frozen=True, eq=False)

@@ -12,10 +12,11 @@ import signal
 import sys
 import tempfile
 from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from bench.commands.output_lock import locked
 from dbc.errors import SpecError
 from plant_emulator.params import PlantParams, check_seed
 
@@ -210,26 +211,30 @@ def _remove(path: Path) -> None:
 
 @contextmanager
 def writing(outputs: Iterable[Output], inputs: Iterable[str | Path] = ()) -> Iterator[None]:
-    """:func:`check_outputs`, then the verb's work; if that work ends in a SpecError (exit
-    status 2), whatever did not exist before is removed again (the outermost missing folder of
-    each output, or the output itself): bad input leaves nothing behind. Interrupts keep what was
-    written (partial results, finished logs)."""
+    """:func:`check_outputs`, then the verb's work, holding each output's lock
+    (:func:`bench.commands.output_lock.locked`: a second process writing it is refused); if that
+    work ends in a SpecError (exit status 2), whatever did not exist before is removed again (the
+    outermost missing folder of each output, or the output itself): bad input leaves nothing
+    behind. Interrupts keep what was written (partial results, finished logs)."""
     outputs = [o for o in outputs if o.path not in (None, "")]
     check_outputs(outputs, inputs)
-    fresh = []
-    for out in outputs:
-        path = Path(os.path.abspath(out.path))
-        top = None
-        while not os.path.lexists(path) and path != path.parent:
-            top, path = path, path.parent
-        if top is not None:
-            fresh.append(top)
-    try:
-        yield
-    except SpecError:
-        for path in fresh:
-            _remove(path)
-        raise
+    with ExitStack() as locks:
+        for out in outputs:  # one writer per output (another process: one line, exit 2)
+            locks.enter_context(locked(out.option, out.path))
+        fresh = []
+        for out in outputs:
+            path = Path(os.path.abspath(out.path))
+            top = None
+            while not os.path.lexists(path) and path != path.parent:
+                top, path = path, path.parent
+            if top is not None:
+                fresh.append(top)
+        try:
+            yield
+        except SpecError:
+            for path in fresh:
+                _remove(path)
+            raise
 
 
 # ---- SIGTERM is Ctrl-C: the same clean stop, exit status 143 -------------------------------------
@@ -237,33 +242,47 @@ def writing(outputs: Iterable[Output], inputs: Iterable[str | Path] = ()) -> Ite
 EXIT_INTERRUPTED = 130   # SIGINT (Ctrl-C)
 EXIT_TERMINATED = 143    # SIGTERM (what `timeout` and CI runners send): 128 + 15
 
-_interrupt = {"status": EXIT_INTERRUPTED, "pid": None}
+_interrupt = {"status": EXIT_INTERRUPTED, "pid": None, "stopping": False}
 
 
-def _on_sigterm(signum, frame) -> None:
-    if os.getpid() != _interrupt["pid"]:  # a forked worker: die as SIGTERM means
+def _on_signal(signum, frame) -> None:
+    if os.getpid() != _interrupt["pid"]:  # a forked worker: as without the handler
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         os.kill(os.getpid(), signal.SIGTERM)
         return
-    _interrupt["status"] = EXIT_TERMINATED
-    raise KeyboardInterrupt("SIGTERM")
+    if _interrupt["stopping"]:  # a second signal: the clean stop of the first goes on
+        return
+    _interrupt["stopping"] = True
+    if signum == signal.SIGTERM:
+        _interrupt["status"] = EXIT_TERMINATED
+    raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 @contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """While inside: SIGTERM raises KeyboardInterrupt in the main thread, so every verb stops as
     on Ctrl-C (bench run finishes its MCAP and prints its metrics); :func:`interrupt_status` is
-    then 143 instead of 130. Forked workers that inherit the handler die as before."""
-    _interrupt.update(status=EXIT_INTERRUPTED, pid=os.getpid())
+    then 143 instead of 130. Only the first SIGINT or SIGTERM raises: later ones are ignored
+    while the verb stops cleanly, so a second Ctrl-C cannot cut a log's summary off. Forked
+    workers that inherit the handler behave as without it."""
+    _interrupt.update(status=EXIT_INTERRUPTED, pid=os.getpid(), stopping=False)
+    # SIGINT stays ignored where the shell ignores it (a background job of a non-interactive one)
+    signals = [signal.SIGTERM] + [signal.SIGINT] * (signal.getsignal(signal.SIGINT)
+                                                    is not signal.SIG_IGN)
     try:
-        previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    except ValueError:  # not the main thread: leave SIGTERM alone
+        previous = {sig: signal.signal(sig, _on_signal) for sig in signals}
+    except ValueError:  # not the main thread: leave the signals alone
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            # after a real signal the process is on its way out: a late second one is ignored
+            # until it exits, not let through to cut off its last writes
+            signal.signal(sig, signal.SIG_IGN if _interrupt["stopping"] else handler)
 
 
 def interrupt_status() -> int:

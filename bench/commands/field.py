@@ -1,20 +1,12 @@
 """`bench field`: the field loop as one command (docs/cli.md "bench field").
 
-    bench field --plant K=V,... --out DIR [--rounds 4] [--round-minutes 15]
-                [--wind dryden:seed=4000] [--theta IN.json|rlmcmc] [--heldout-wind SPEC]
-                [--heldout-duration 600] [--seed 1] [--key-file KEY] [--window 150]
-                [--iterations 300] [--chains 2] [--max-windows N] [--interface NAME --channel CH]
-                [--lockstep-timeout 1] [--processes N] [--live [HOST:PORT]] [--no-progress]
-                [--json]
-
 Each round runs the bus in lockstep on the aged plant with the controller's theta, logging to
 DIR/round-K.mcap; identifies the twin and relearns from every log so far (as `bench relearn`
 does); scores the new theta, the nominal kw2, kw2 on the twin and the aged plant's oracle on a
 held-out wind offline; and pushes the new theta to the controller over CAN (authenticated with a
 key file) at the start of the next round's run. Writes report.md, report.json and field.png.
---live serves every round's bus to Foxglove (docs/live.md).
-Decisions: bench/field.py.
-"""
+--live serves every round's bus to Foxglove (docs/live.md). Options and decisions: docs/cli.md
+"bench field"."""
 
 from __future__ import annotations
 

@@ -1,24 +1,15 @@
 """`bench relearn`: re-train a theta on the winds of logged runs (field adaptation).
 
-    bench relearn --log FILE.mcap [--log ...] --theta IN.json|rlmcmc --out OUT.json
-                  [--window S] [--iterations N] [--chains K] [--seed N] [--reward energy|paper]
-                  [--q Q] [--step S] [--adaptive] [--noise on|off]
-                  [--twin identify|nominal|TWIN.json] [--plant K=V,...]
-                  [--smoothing spectral|wiener|none] [--max-windows N] [--report DIR]
-                  [--allow-evaluation-winds] [--processes N] [--engine local|ray]
-                  [--ray-address HOST:PORT] [--no-progress] [--json]
-
-Cuts the logs (`bench run --log`, rotated parts included) into windows of S seconds of simulated
-time, skips windows with missing ticks, safe-law or protection, identifies the turbine's twin
+Cuts the logs (`bench run --log`, rotated parts included) into windows of --window S seconds of
+simulated time, skips windows with missing ticks, safe-law or protection, identifies the twin
 from those windows (--twin identify, the default; nominal: the learner's own model; TWIN.json: a
-saved twin), runs K RL-MCMC chains from the input theta on the logged winds (sensor noise
+saved twin), runs --chains RL-MCMC chains from the input theta on the logged winds (sensor noise
 removed) rolling out the twin, and writes OUT.json (version + 1) only if it scores at least as
 well as the input on those windows and that twin; otherwise OUT holds the input's values, with
 a note. The twin goes beside OUT (OUT's name + ".twin.json"); the report scores the nominal kw2
 and kw2 on the twin beside the thetas. Report (JSON, PNGs, chains) in DIR, default OUT's name +
 ".report". --engine ray runs the chains as Ray tasks (docs/fleet.md); the theta is the same.
-Decisions: learner/relearn.py and learner/logwindows.py.
-"""
+Options: docs/cli.md "bench relearn"; decisions: docs/learning.md "Decisions"."""
 
 from __future__ import annotations
 
