@@ -31,6 +31,7 @@ from typing import Any
 import can
 import cantools
 
+from dbc.database import value_table_kind
 from dbc.frames import in_range, length_ok, limits
 
 TOPIC_RAW = "/can/raw"
@@ -71,10 +72,11 @@ def _is_integral(x: float) -> bool:
 
 
 def signal_json_type(signal: cantools.database.can.Signal) -> str | list[str]:
-    """JSON type of a decoded signal: string for choices (a raw value without a choice name stays an
-    integer), integer when raw, scale and offset are integers, number otherwise (null allowed for
-    IEEE floats, whose NaN/inf JSON cannot carry)."""
-    if signal.choices:
+    """JSON type of a decoded signal: string for choices of a ``Names`` table (a raw value without
+    a choice name stays an integer; ``Numbers`` and ``Bits`` tables stay numbers,
+    :func:`dbc.database.value_table_kind`), integer when raw, scale and offset are integers,
+    number otherwise (null allowed for IEEE floats, whose NaN/inf JSON cannot carry)."""
+    if value_table_kind(signal) == "Names":
         return ["string", "integer"]
     if signal.is_float:
         return ["number", "null"]
@@ -84,7 +86,8 @@ def signal_json_type(signal: cantools.database.can.Signal) -> str | list[str]:
 
 
 def signal_schema(signal: cantools.database.can.Signal) -> dict[str, Any]:
-    """JSON schema of one signal: type, description (comment and unit), minimum/maximum, choices."""
+    """JSON schema of one signal: type, description (comment and unit), minimum/maximum, choices
+    (``bits`` for a table of bit masks)."""
     prop: dict[str, Any] = {"type": signal_json_type(signal)}
     description = (signal.comment or "").strip()
     if signal.unit:
@@ -97,8 +100,9 @@ def signal_schema(signal: cantools.database.can.Signal) -> dict[str, Any]:
         prop["minimum"] = signal.minimum
     if signal.maximum is not None:
         prop["maximum"] = signal.maximum
-    if signal.choices:
-        prop["choices"] = {str(int(k)): str(v) for k, v in signal.choices.items()}  # annotation
+    if signal.choices:  # annotation
+        key = "bits" if value_table_kind(signal) == "Bits" else "choices"
+        prop[key] = {str(int(k)): str(v) for k, v in signal.choices.items()}
     return prop
 
 
@@ -221,16 +225,17 @@ class FrameDecoder:
             if name not in values:
                 continue  # a multiplexed signal of another multiplexer value
             v = values[name]
-            if isinstance(v, cantools.database.namedsignalvalue.NamedSignalValue):
+            if isinstance(v, cantools.database.namedsignalvalue.NamedSignalValue) and \
+                    kind == ["string", "integer"]:
                 number, shown = v.value, str(v.name)
             else:
-                number = v
+                number = getattr(v, "value", v)  # a Numbers or Bits table's name: its number
                 if kind == ["number", "null"]:
-                    shown = float(v) if math.isfinite(v) else None
+                    shown = float(number) if math.isfinite(number) else None
                 elif kind == "integer" or kind == ["string", "integer"]:
-                    shown = int(v)
+                    shown = int(number)
                 else:
-                    shown = float(v)
+                    shown = float(number)
             if limit is not None:
                 if not in_range(number, limit):
                     raise DecodeFailure("out_of_range", f"{message.name}.{name} = {number}")

@@ -39,7 +39,8 @@ from plant_emulator.params import (
 S_OMEGA, S_IL, S_PROT, S_FAULTS, S_SIZE = range(5)
 # accumulator layout: energies [J] and maxima of the realised signals
 A_ESTAR, A_EAERO, A_EELEC, A_EFRIC, A_ECU, A_MAXI, A_MAXV, A_MAXW, A_SIZE = range(9)
-# fault bits (also the DBC's PlantStatus fault bits)
+# fault bits: the DBC's PlantStatus.Faults VAL_ table (dbc.database.FAULT_BITS), as the plain ints
+# numba compiles in (its cache keys on this file, not the DBC); tests/test_codec.py ties them
 F_OVERSPEED = 1
 F_OVERVOLTAGE = 2
 F_CMD_TIMEOUT = 4

@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from dbc.database import FAULT_BITS
 from dbc.errors import SpecError
 from plant_emulator.kernels import (
     A_EAERO,
@@ -21,9 +22,6 @@ from plant_emulator.kernels import (
     A_MAXV,
     A_MAXW,
     A_SIZE,
-    F_CMD_TIMEOUT,
-    F_OVERSPEED,
-    F_OVERVOLTAGE,
     S_FAULTS,
     S_IL,
     S_OMEGA,
@@ -36,8 +34,7 @@ from plant_emulator.noise import NoiseStream
 from plant_emulator.params import P_J, PlantParams, check_seed
 from plant_emulator.wind_checks import check_wind_samples
 
-FAULT_NAMES = {F_OVERSPEED: "overspeed", F_OVERVOLTAGE: "overvoltage",
-               F_CMD_TIMEOUT: "command_timeout"}
+FAULT_NAMES = {bit: name for name, bit in FAULT_BITS.items()}  # the DBC's Faults VAL_ table
 
 
 def fault_names(bits: int) -> list[str]:

@@ -19,6 +19,7 @@ from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec, Fault
 from controller.policies import THETA_S0
 from dbc.bus import resolve_bus
+from dbc.database import H_PARAM_REJECTED
 from learner.simulator import Scenario
 from tests.actor_files import random_actor
 
@@ -163,7 +164,7 @@ def test_parameter_block_applied_whole_and_a_bad_block_leaves_theta(bus, theta_f
     assert bad["param_version"] == 3  # bad CRC, then an old version: both rejected
     ctl = node(bad, "controller")
     assert ctl["param_rejects"] == {"bad_crc": 1, "stale": 1}  # dbc.paramblock's reasons
-    assert node(bad, "plant")["controller_status"]["Health"] & 4  # PARAM_REJECTED reported
+    assert node(bad, "plant")["controller_status"]["Health"] & H_PARAM_REJECTED  # reported
     assert_same_energies(bad, offline(spec))
 
 

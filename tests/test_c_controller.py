@@ -17,6 +17,7 @@ core driven through the test harness binary (controller/c/harness.c), frame by f
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 from pathlib import Path
 
@@ -39,7 +40,7 @@ from controller.thetas import DATA_DIR, load_theta, shipped_theta_path
 from dbc.auth import ParamKey, block_tag
 from dbc.bus import BusConfig
 from dbc.codec import Decoder, Encoder
-from dbc.database import POLICY_IDS
+from dbc.database import HEALTH_BITS, POLICY_IDS
 from dbc.mcap_reader import read_raw
 from dbc.paramblock import param_block_frames
 from plant_emulator.params import PlantParams
@@ -348,6 +349,22 @@ def test_generated_codec_is_cantools_output_and_not_committed(build: Build,
                              text=True, check=True).stdout.split()
     assert not {"controller/c/vawt.h", "controller/c/vawt.c", "controller/c/vawt_calib.h"} & set(
         tracked)
+
+
+def test_calibration_tables_are_the_generated_codecs_choices(build: Build) -> None:
+    """The calibration header's Health bits and policy ids (written from dbc.database) equal the
+    choice #defines cantools generates from the DBC's VAL_ tables: the C node's copies, tied."""
+    define = re.compile(r"#define (VAWT_\w+) \((\d+)u?\)")
+    calib = dict(define.findall((build.folder / "gen" / "vawt_calib.h").read_text()))
+    codec = dict(define.findall(build.codec[0].read_text()))
+    pairs = {f"VAWT_CAL_H_{n.upper()}": f"VAWT_CTRL_STATUS_HEALTH_{n.upper()}_CHOICE"
+             for n in HEALTH_BITS}
+    pairs |= {f"VAWT_CAL_POLICY_{c}": f"VAWT_CTRL_STATUS_POLICY_ID_{c}_CHOICE"
+              for c in (n.upper().replace("-", "_") for n in POLICY_IDS)
+              if f"VAWT_CAL_POLICY_{c}" in calib}
+    assert {k for k in calib if k.startswith(("VAWT_CAL_H_", "VAWT_CAL_POLICY_"))} == set(pairs)
+    for cal, generated in pairs.items():
+        assert calib[cal] == codec[generated], (cal, generated)
 
 
 def test_c_spec_on_the_virtual_bus_is_one_line_exit_2(capsys) -> None:

@@ -18,7 +18,18 @@ from hypothesis import strategies as st
 from dbc.auth import ParamKey
 from dbc.bus import BusConfig, LightCopyVirtualBus, drain, received
 from dbc.codec import MAX_LOST, REJECT_REASONS, Decoder, Encoder
-from dbc.database import DBC_PATH, PARAM_MESSAGES, cycle_time_s, database
+from dbc.database import (
+    BLOCK_POLICIES,
+    DBC_PATH,
+    FAULT_BITS,
+    HEALTH_BITS,
+    PARAM_MESSAGES,
+    POLICY_IDS,
+    THETA_SIZES,
+    cycle_time_s,
+    database,
+    value_table_kind,
+)
 from dbc.paramblock import BLOCK_REJECT_REASONS, ParamAssembler, param_block_frames
 from plant_emulator.params import Quantisation
 
@@ -59,6 +70,31 @@ def test_every_frame_of_the_spec_with_units_cycle_times_and_comments():
     for name in E2E:
         sigs = {s.name for s in db.get_message_by_name(name).signals}
         assert {f"{name}_CRC", f"{name}_Counter"} <= sigs
+
+
+def test_value_tables_are_the_dbcs_and_every_copy_matches_them():
+    """PolicyId, Faults and Health: VAL_ tables in the DBC (the one source), read by cantools; the
+    numba kernels' fault bits are the one copy (plain ints), tied here."""
+    from plant_emulator import kernels
+    from plant_emulator.plant import FAULT_NAMES
+
+    db = database()
+    status = db.get_message_by_name("PlantStatus")
+    cstatus = db.get_message_by_name("CtrlStatus")
+    kinds = {s.name: value_table_kind(s) for m in db.messages for s in m.signals if s.choices}
+    assert kinds == {"PlantMode": "Names", "TimingMode": "Names", "Faults": "Bits",
+                     "PolicyId": "Numbers", "Health": "Bits"}
+    assert POLICY_IDS == {str(n): v for v, n in cstatus.get_signal_by_name("PolicyId").choices.items()}
+    assert FAULT_BITS == {"overspeed": kernels.F_OVERSPEED, "overvoltage": kernels.F_OVERVOLTAGE,
+                          "command_timeout": kernels.F_CMD_TIMEOUT}
+    assert FAULT_NAMES == {bit: name for name, bit in FAULT_BITS.items()}
+    for message, name, table in ((status, "Faults", FAULT_BITS), (cstatus, "Health", HEALTH_BITS)):
+        # every mask one bit, and the DBC's range holds exactly their sums
+        assert all(v > 0 and not v & (v - 1) for v in table.values())
+        assert message.get_signal_by_name(name).maximum == sum(table.values())
+    header = db.get_message_by_name("ParamHeader").get_signal_by_name("BlockPolicy")
+    assert (header.minimum, header.maximum) == (min(BLOCK_POLICIES), max(BLOCK_POLICIES))
+    assert not set(THETA_SIZES) - set(POLICY_IDS)
 
 
 def test_cantools_dump_shows_the_dbc_cleanly():

@@ -48,6 +48,7 @@ import pytest
 from bench import guest, vcan
 from dbc.auth import load_key
 from dbc.codec import Encoder
+from dbc.database import FAULT_BITS, MODE_CONTROLLER, MODE_DONE, MODE_PROTECTION, MODE_SAFE_LAW
 from dbc.paramblock import param_block_frames
 from tests.vcan.conftest import raw_can_socket
 
@@ -91,8 +92,7 @@ RCVLIST_ROW = re.compile(r"^\s*(\S+)\s+([0-9a-fA-F]+)\s+([0-9a-fA-F]+)\s+(\S+)\s
                          r"\s+(\S+)\s*$")
 
 I_MAX_A = 10.0  # plant-model.md (PlantParams.i_max_a; not imported: numpy costs a minute here)
-MODE_CONTROLLER, MODE_SAFE_LAW, MODE_PROTECTION, MODE_DONE = 1, 2, 3, 4
-F_CMD_TIMEOUT = 4
+F_CMD_TIMEOUT = FAULT_BITS["command_timeout"]
 
 
 # ---- helpers: the kernel's view ------------------------------------------------------------------
