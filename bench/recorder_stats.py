@@ -12,7 +12,8 @@ from typing import Any
 class RecorderStats:
     """What the recorder saw. ``frames`` = raw frames written; ``decoded`` = frames on a decoded
     channel; ``unknown_id`` = frames whose ID is not in the DBC; ``decode_errors`` = frames of a known
-    ID that did not decode (wrong length, cantools error, value outside min/max, by ``reasons``);
+    ID that did not decode, by ``reasons``: the frame rule's ``bad_dlc`` and ``out_of_range``
+    (a cantools error or a value outside min/max; :mod:`dbc.frames`);
     error and remote frames are raw only. ``frames_on_disk`` = raw frames inside finished chunks
     (what survives a SIGKILL); ``write_errors`` = frames lost to I/O errors (RecorderListener)."""
 

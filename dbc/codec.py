@@ -40,9 +40,9 @@ import cantools
 from cantools.autosar.end_to_end import compute_profile2_crc
 
 from dbc.database import DBC_PATH, database
-from dbc.frames import Limit, length_ok, limits
+from dbc.frames import BAD_DLC, OUT_OF_RANGE, Limit, length_ok, limits
 
-REJECT_REASONS = ("bad_crc", "bad_counter", "bad_dlc", "out_of_range", "unknown_id")
+REJECT_REASONS = ("bad_crc", "bad_counter", BAD_DLC, OUT_OF_RANGE, "unknown_id")
 MAX_LOST = 2  # frames a receiver tolerates losing between two accepted counters
 
 
@@ -147,7 +147,7 @@ class Decoder:
             return None
         data = msg.data
         if not length_ok(info.msg, msg):
-            self._reject("bad_dlc")
+            self._reject(BAD_DLC)
             return None
         if info.e2e and compute_profile2_crc(bytes(data), info.data_id) != data[0]:
             self._reject("bad_crc")
@@ -155,11 +155,11 @@ class Decoder:
         try:
             signals = info.msg.decode(bytes(data), decode_choices=False, scaling=True)
         except Exception:  # noqa: BLE001 - a peer's bytes must never crash a node
-            self._reject("out_of_range")
+            self._reject(OUT_OF_RANGE)
             return None
         for sig, lo, hi, _, _ in info.limits:  # dbc.frames.in_range, inlined (hot path)
             if not lo <= signals[sig] <= hi:
-                self._reject("out_of_range")
+                self._reject(OUT_OF_RANGE)
                 return None
         # the counter is checked last, so a frame rejected for another reason never moves it
         if info.e2e and not self._counter_ok(fid, data[1] & 0xF):

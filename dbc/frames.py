@@ -21,6 +21,11 @@ from typing import NamedTuple
 import can
 import cantools
 
+# the reasons a frame fails the rule, one name each wherever frames are counted (nodes, recorder)
+BAD_DLC = "bad_dlc"            # rule 1
+OUT_OF_RANGE = "out_of_range"  # rule 2 (decode or range)
+FRAME_REJECT_REASONS = (BAD_DLC, OUT_OF_RANGE)
+
 
 class Limit(NamedTuple):
     """A signal's accepted range [lo, hi] including the slack, and the DBC's own [min, max]."""

@@ -32,7 +32,7 @@ import can
 import cantools
 
 from dbc.database import value_table_kind
-from dbc.frames import in_range, length_ok, limits
+from dbc.frames import BAD_DLC, OUT_OF_RANGE, in_range, length_ok, limits
 
 TOPIC_RAW = "/can/raw"
 TOPIC_PREFIX = "/can/"
@@ -194,8 +194,8 @@ class FrameDecoder:
     """Decodes frames through a cantools database into JSON-ready dicts under the one validation
     rule of :mod:`dbc.frames` (exact length, cantools decode, DBC min/max with half a step of
     slack; a value within the slack is written onto its bound, so the schema's minimum/maximum
-    hold exactly). Failures raise :class:`DecodeFailure` with reason ``dlc``, ``decode`` or
-    ``out_of_range``."""
+    hold exactly). Failures raise :class:`DecodeFailure` with the rule's reason, ``bad_dlc`` or
+    ``out_of_range`` (a cantools decode error included)."""
 
     def __init__(self, db: cantools.database.Database):
         self.db = db
@@ -214,12 +214,13 @@ class FrameDecoder:
     def decode(self, message: cantools.database.can.Message, msg: can.Message) -> dict[str, Any]:
         data = bytes(msg.data)
         if not length_ok(message, msg):
-            raise DecodeFailure("dlc", f"{message.name}: {len(data)} bytes, DBC says {message.length}")
+            raise DecodeFailure(BAD_DLC,
+                                f"{message.name}: {len(data)} bytes, DBC says {message.length}")
         try:
             values = message.decode(data, decode_choices=True, scaling=True,
                                     allow_truncated=False, allow_excess=False)
         except Exception as exc:  # cantools raises DecodeError, ValueError, KeyError, ...
-            raise DecodeFailure("decode", f"{message.name}: {exc}") from exc
+            raise DecodeFailure(OUT_OF_RANGE, f"{message.name}: {exc}") from exc
         out: dict[str, Any] = {}
         for name, kind, limit in self._plans[message.name]:
             if name not in values:
@@ -238,7 +239,7 @@ class FrameDecoder:
                     shown = float(number)
             if limit is not None:
                 if not in_range(number, limit):
-                    raise DecodeFailure("out_of_range", f"{message.name}.{name} = {number}")
+                    raise DecodeFailure(OUT_OF_RANGE, f"{message.name}.{name} = {number}")
                 if not isinstance(shown, str):  # within the slack: onto the bound
                     if shown < limit.minimum:
                         shown = type(shown)(limit.minimum)

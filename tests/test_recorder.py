@@ -140,7 +140,7 @@ def bad_frames(db) -> tuple[list[can.Message], dict[str, int]]:
         can.Message(arbitration_id=status.frame_id, is_extended_id=False, is_remote_frame=True, dlc=4),
         can.Message(arbitration_id=0, is_error_frame=True, data=b"\x00" * 8),
     ]
-    expected = {"unknown_id": 3, "dlc": 2, "out_of_range": 1, "remote_frames": 1, "error_frames": 1}
+    expected = {"unknown_id": 3, "bad_dlc": 2, "out_of_range": 1, "remote_frames": 1, "error_frames": 1}
     return frames, expected
 
 
@@ -522,8 +522,8 @@ def test_unknown_and_undecodable_frames_are_counted_and_raw_only(tmp_path, db):
     s = recorder.stats
     assert s.frames == len(frames) and s.decoded == 0 and s.write_errors == 0
     assert s.unknown_id == expected["unknown_id"]
-    assert s.decode_errors == expected["dlc"] + expected["out_of_range"] + 1  # + the NaN gain
-    assert s.reasons["dlc"] == expected["dlc"] and s.reasons["out_of_range"] == expected["out_of_range"] + 1
+    assert s.decode_errors == expected["bad_dlc"] + expected["out_of_range"] + 1  # + the NaN gain
+    assert s.reasons["bad_dlc"] == expected["bad_dlc"] and s.reasons["out_of_range"] == expected["out_of_range"] + 1
     assert (s.remote_frames, s.error_frames) == (expected["remote_frames"], expected["error_frames"])
     assert len(mcap_messages(tmp_path / "bad.mcap", [TOPIC_RAW])) == len(frames)
     assert mcap_messages(tmp_path / "bad.mcap", [topic_for(m.name) for m in db.messages]) == []
