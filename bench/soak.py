@@ -85,6 +85,7 @@ from bench.soak_faults import command_accounting, fault_plan, fault_recovery
 from bench.soak_resources import TickMonitor, baseline_s, largest, resource_growth
 from controller.specs import C_PREFIX, c_inner_spec, parse_controller
 from dbc.errors import SpecError
+from dbc.protocol import LOCKSTEP_TIMEOUT_S
 from plant_emulator.params import RUN_MB_PER_SIM_HOUR, PlantParams, check_memory
 from plant_emulator.wind import parse_wind
 
@@ -124,7 +125,7 @@ def offline_controller(controller: str) -> str:
 
 def soak(hours: float, bus, wind: str = "dryden:seed=1", controller: str = "rlmcmc",
          faults: str = "none", seed: int = 1, noise: str = "on", plant: str = "",
-         lockstep_timeout_s: float = 0.25, nodes: str = "auto", progress: bool = True,
+         lockstep_timeout_s: float = LOCKSTEP_TIMEOUT_S, nodes: str = "auto", progress: bool = True,
          key_file: str | None = None) -> dict:
     """Run the soak; returns the ``bench soak --json`` object (plus ``samples``, a list of
     :class:`Sample`, which the report writes to resources.csv and takes out of the JSON)."""

@@ -12,7 +12,7 @@ from bench.orchestration.spec import SOAK_PROFILES, Fault
 from controller.policies import THETA_S0
 from dbc.errors import SpecError
 from dbc.paramblock import block_crc32
-from plant_emulator.node import SAFE_AFTER_TICKS
+from dbc.protocol import SAFE_AFTER_TICKS
 
 CYCLE_S = 300.0            # standard profile: one fault cycle per 5 simulated minutes
 RESTART_AFTER_S = 1.0      # standard profile: simulated seconds from a kill to its restart

@@ -13,5 +13,6 @@ every other package may import it.
 - :mod:`dbc.ticks`: the 16-bit tick counters of the measurement frames, unwrapped;
 - :mod:`dbc.bus`: which CAN bus a run uses (python-can's order, plus ours);
 - :mod:`dbc.node`: the base class of every node on the bus;
+- :mod:`dbc.protocol`: the node processes' pipe words, the safe-law and lockstep constants;
 - :mod:`dbc.mcap_format` and :mod:`dbc.mcap_reader`: the MCAP log format and its reader.
 """

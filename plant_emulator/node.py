@@ -49,15 +49,13 @@ from dbc.database import (
     signal_range,
 )
 from dbc.node import Node, wait_until
+from dbc.protocol import LOCKSTEP_TIMEOUT_S, SAFE_AFTER_TICKS
 from dbc.ticks import low16
 from plant_emulator import kernels
 from plant_emulator.jit import cache_stats
 from plant_emulator.kernels import F_CMD_TIMEOUT
 from plant_emulator.params import PlantParams, kw2_gain
 from plant_emulator.plant import Plant
-
-SAFE_AFTER_TICKS = 10
-
 
 _NOMINAL = PlantParams()
 _SAFE_K, _SAFE_B, _SAFE_KT = kw2_gain(_NOMINAL), _NOMINAL.b_fr_nms_rad, _NOMINAL.k_t_nm_a
@@ -76,7 +74,7 @@ class PlantNode(Node):
     consumes = frozenset({"CtrlCommand", "CtrlStatus"})
 
     def __init__(self, bus: BusConfig, plant: Plant, mode: str = "lockstep",
-                 timeout_s: float = 0.25, safe_wait_s: float = 0.01,
+                 timeout_s: float = LOCKSTEP_TIMEOUT_S, safe_wait_s: float = 0.01,
                  tick_hook: Callable[[int], None] | None = None):
         super().__init__(bus)
         if mode not in ("lockstep", "realtime"):

@@ -54,6 +54,7 @@ from dbc.database import (
     signal_range,
 )
 from dbc.paramblock import param_block_frames
+from dbc.protocol import READY, REPORT, SAFE_AFTER_TICKS, STOP
 from plant_emulator.params import PlantParams
 
 TICKS = 40                  # lockstep ticks of the fault runs
@@ -63,7 +64,6 @@ SILENCE_S = 0.5             # the plant's silence in the stale test (10 x STALE_
 UNKNOWN_ID = 0x7E5          # in no message of the DBC
 KILL_TICK = 30              # the kill test: the controller dies as the plant begins this tick
 KILL_RUN_S = 0.6            # ... of a 60-tick run
-SAFE_AFTER_TICKS = 10       # docs/bus.md: 10 silent periods (100 ms), then the plant's safe law
 PUSH_TICKS, PUSH_AT, REPLAY_AT = 25, 4, 15  # the push test: block before these ticks' frames
 # the lockstep test: 200 ticks of the vcan suite's scenario (bench/vcan.py), never a timeout
 LOCKSTEP_WIND, LOCKSTEP_NOISE_SEED, LOCKSTEP_S, LOCKSTEP_TIMEOUT_S = "dryden:seed=3", 5, 2.0, 10.0
@@ -474,7 +474,7 @@ class CController(ControllerUnderTest):
                 self.proc.wait(10.0)
                 raise AssertionError(f"the C node said nothing in {READY_TIMEOUT_S:g} s")
         line = self.proc.stdout.readline()
-        assert line.strip() == "READY", f"the C node said {line!r}"
+        assert line.strip() == READY, f"the C node said {line!r}"
 
     def kill(self) -> None:
         self.proc.kill()  # SIGKILL
@@ -483,7 +483,7 @@ class CController(ControllerUnderTest):
     def stop(self) -> dict:
         if self.proc.returncode == -9:  # killed: no report
             return {}
-        out, _ = self.proc.communicate("STOP\n", timeout=10.0)
-        reports = [ln for ln in out.splitlines() if ln.startswith("REPORT ")]
+        out, _ = self.proc.communicate(STOP + "\n", timeout=10.0)
+        reports = [ln for ln in out.splitlines() if ln.startswith(REPORT)]
         assert self.proc.returncode == 0 and reports, f"C node exit {self.proc.returncode}: {out}"
-        return json.loads(reports[-1][len("REPORT "):])
+        return json.loads(reports[-1][len(REPORT):])

@@ -43,6 +43,7 @@ from dbc.codec import Decoder, Encoder
 from dbc.database import HEALTH_BITS, POLICY_IDS
 from dbc.mcap_reader import read_raw
 from dbc.paramblock import param_block_frames
+from dbc.protocol import ERROR, READY, REPORT, STOP
 from plant_emulator.params import PlantParams
 
 WIND, SEED, DURATION_S = "dryden:seed=3", 5, 20.0
@@ -68,8 +69,8 @@ def drive(build: Build, args: list[str], lines: list[str]) -> tuple[list[tuple[i
         if line.startswith("TX "):
             _, can_id, hexdata = line.split()
             sent.append((int(can_id), bytes.fromhex(hexdata)))
-        elif line.startswith("REPORT "):
-            report = json.loads(line[len("REPORT "):])
+        elif line.startswith(REPORT):
+            report = json.loads(line[len(REPORT):])
     assert report is not None
     return sent, report
 
@@ -365,6 +366,20 @@ def test_calibration_tables_are_the_generated_codecs_choices(build: Build) -> No
     assert {k for k in calib if k.startswith(("VAWT_CAL_H_", "VAWT_CAL_POLICY_"))} == set(pairs)
     for cal, generated in pairs.items():
         assert calib[cal] == codec[generated], (cal, generated)
+
+
+def test_the_c_node_speaks_the_pipe_protocol_of_dbc(build: Build) -> None:
+    """The C sources name no word of the pipe protocol themselves: they use the calibration
+    header's VAWT_CAL_PIPE_*, written from dbc.protocol."""
+    calib = dict(re.findall(r'#define VAWT_CAL_PIPE_(\w+) "([^"]*)"',
+                            (build.folder / "gen" / "vawt_calib.h").read_text()))
+    assert calib == {"READY": READY, "STOP": STOP, "ERROR": ERROR, "REPORT": REPORT}
+    for source in sorted((ROOT / "controller" / "c").glob("*.[ch]")):
+        code = re.sub(r"/\*.*?\*/", "", source.read_text(), flags=re.S)  # comments aside
+        for word in calib.values():
+            assert f'"{word.strip()}' not in code, (source.name, word)
+    main = (ROOT / "controller" / "c" / "main_socketcan.c").read_text()
+    assert all(f"VAWT_CAL_PIPE_{word}" in main for word in calib)
 
 
 def test_c_spec_on_the_virtual_bus_is_one_line_exit_2(capsys) -> None:

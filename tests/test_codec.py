@@ -31,6 +31,7 @@ from dbc.database import (
     value_table_kind,
 )
 from dbc.paramblock import BLOCK_REJECT_REASONS, ParamAssembler, param_block_frames
+from dbc.protocol import SAFE_AFTER_TICKS
 from plant_emulator.params import Quantisation
 
 E2E = ("CtrlCommand", "PlantMeasA", "PlantMeasB", "PlantStatus", "CtrlStatus")
@@ -95,6 +96,11 @@ def test_value_tables_are_the_dbcs_and_every_copy_matches_them():
     header = db.get_message_by_name("ParamHeader").get_signal_by_name("BlockPolicy")
     assert (header.minimum, header.maximum) == (min(BLOCK_POLICIES), max(BLOCK_POLICIES))
     assert not set(THETA_SIZES) - set(POLICY_IDS)
+
+
+def test_the_dbc_comment_of_the_plant_states_the_safe_law_constant():
+    plant = next(n for n in database().nodes if n.name == "Plant")
+    assert f"after {SAFE_AFTER_TICKS} periods without one" in plant.comment
 
 
 def test_cantools_dump_shows_the_dbc_cleanly():

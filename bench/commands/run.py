@@ -29,6 +29,7 @@ from bench.commands.common import (
 )
 from bench.commands.push import add_key_file_arg
 from bench.live_address import add_live_args, listen_address
+from dbc.protocol import LOCKSTEP_TIMEOUT_S
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -45,9 +46,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="record the bus to FILE.mcap (bench/recorder.py)")
     parser.add_argument("--nodes", choices=("auto", "threads", "processes"), default="auto",
                         help="auto: threads on 'virtual', separate processes otherwise")
-    parser.add_argument("--lockstep-timeout", type=positive_seconds, default=0.25, metavar="S",
-                        help="lockstep: wall seconds the plant waits for a tick's command "
-                             "(default 0.25; raise it on slow machines)")
+    parser.add_argument("--lockstep-timeout", type=positive_seconds, default=LOCKSTEP_TIMEOUT_S,
+                        metavar="S", help="lockstep: wall seconds the plant waits for a tick's "
+                        f"command (default {LOCKSTEP_TIMEOUT_S:g}; raise it on slow machines)")
     add_key_file_arg(parser)
     add_live_args(parser)
     parser.set_defaults(func=run)

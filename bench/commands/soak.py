@@ -15,6 +15,7 @@ import sys
 from bench.commands.common import positive_number, positive_seconds, seed_number
 from bench.commands.push import add_key_file_arg
 from bench.live_address import add_live_args, listen_address
+from dbc.protocol import LOCKSTEP_TIMEOUT_S
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -43,8 +44,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--channel", metavar="CH", help="python-can channel (e.g. vcan0)")
     parser.add_argument("--nodes", choices=("auto", "threads", "processes"), default="auto",
                         help="auto: threads on 'virtual', separate processes otherwise")
-    parser.add_argument("--lockstep-timeout", type=positive_seconds, default=0.25, metavar="S",
-                        help="wall seconds the plant waits for a tick's command (default 0.25)")
+    parser.add_argument("--lockstep-timeout", type=positive_seconds, default=LOCKSTEP_TIMEOUT_S,
+                        metavar="S", help="wall seconds the plant waits for a tick's command "
+                                          f"(default {LOCKSTEP_TIMEOUT_S:g})")
     add_key_file_arg(parser)
     add_live_args(parser)
     parser.set_defaults(func=run)

@@ -20,6 +20,7 @@ from bench.orchestration.protocol import child_command, encode_conf, read_report
 from bench.orchestration.spec import BenchSpec, Fault
 from dbc.bus import BusConfig
 from dbc.errors import SpecError
+from dbc.protocol import ERROR, READY
 
 REPO = Path(__file__).resolve().parents[2]
 C_NODE_COMMAND = [sys.executable, "-m", "controller.c.child"]  # the controller of a c: spec
@@ -60,9 +61,9 @@ class ProcessSupervisor:
         proc.stdin.write(self.conf + "\n")
         proc.stdin.flush()
         line = proc.stdout.readline()  # blocks until READY (imports, JIT load, bus open)
-        if line.strip() != "READY":
-            if line.startswith("ERROR "):  # bad input the node found (protocol.serve)
-                raise SpecError(line[len("ERROR "):].strip())
+        if line.strip() != READY:
+            if line.startswith(ERROR):  # bad input the node found (protocol.serve)
+                raise SpecError(line[len(ERROR):].strip())
             try:
                 code = proc.wait(5.0)
             except subprocess.TimeoutExpired:

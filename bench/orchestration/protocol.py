@@ -27,6 +27,7 @@ from collections.abc import Callable
 from dbc.bus import BusConfig
 from dbc.errors import SpecError
 from dbc.node import Node
+from dbc.protocol import ERROR, READY, REPORT, STOP
 
 CHILD_MODULES = {"plant": "bench.orchestration.child",
                  "controller": "bench.orchestration.child",
@@ -52,8 +53,8 @@ def read_report(proc) -> dict | None:
     """The child's ``REPORT`` object (reads its stdout to the end), or None."""
     try:
         for line in proc.stdout:
-            if line.startswith("REPORT "):
-                return json.loads(line[7:])
+            if line.startswith(REPORT):
+                return json.loads(line[len(REPORT):])
     except (OSError, ValueError):
         pass
     return None
@@ -62,7 +63,7 @@ def read_report(proc) -> dict | None:
 def send_stop(proc) -> None:
     """Ask the child to stop: ``STOP`` and end of stdin."""
     try:
-        proc.stdin.write("STOP\n")
+        proc.stdin.write(STOP + "\n")
         proc.stdin.close()
     except (OSError, ValueError):
         pass
@@ -81,7 +82,7 @@ def serve(build: Callable[[dict, BusConfig], Node]) -> int:
     """The child's side of the protocol: ``build(conf, bus)`` makes the node; returns 0."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     first = sys.stdin.readline()
-    if first.strip() in ("", "STOP"):  # stopped (or the parent gone) before it was configured
+    if first.strip() in ("", STOP):  # stopped (or the parent gone) before it was configured
         return 0
     conf = json.loads(first)
     b = conf["bus"]
@@ -92,19 +93,19 @@ def serve(build: Callable[[dict, BusConfig], Node]) -> int:
         node = build(conf, bus)
         node.start()
     except SpecError as exc:  # bad input (a bus that does not open): the parent says it, once
-        out.write(f"ERROR {exc}\n")
+        out.write(f"{ERROR}{exc}\n")
         out.flush()
         return 1
 
     def watch_stdin():
         for line in sys.stdin:
-            if line.strip() == "STOP":
+            if line.strip() == STOP:
                 break
         node.stop()
 
     node.started.set()
     threading.Thread(target=watch_stdin, daemon=True).start()
-    out.write("READY\n")
+    out.write(READY + "\n")
     out.flush()
     try:
         try:
@@ -115,7 +116,7 @@ def serve(build: Callable[[dict, BusConfig], Node]) -> int:
         report = node.report()
     except SpecError as exc:  # e.g. a plant whose figures are not finite: an error, not a result
         report = failure_report(node.role, exc)
-    out.write("REPORT " + json.dumps(report, default=float) + "\n")
+    out.write(REPORT + json.dumps(report, default=float) + "\n")
     out.flush()
     return 0
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from dbc.protocol import LOCKSTEP_TIMEOUT_S
 from plant_emulator.params import PlantParams
 
 SUPERVISOR_ACTIONS = ("kill_controller", "restart_controller")
@@ -27,7 +28,7 @@ class BenchSpec:
     noise: str = "on"
     seed: int = 0
     mode: str = "lockstep"
-    lockstep_timeout_s: float = 0.25
+    lockstep_timeout_s: float = LOCKSTEP_TIMEOUT_S
     safe_wait_s: float = 0.01
     key_file: str | None = None  # the controller's parameter key file (dbc/auth.py); None: no key
 

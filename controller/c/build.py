@@ -42,7 +42,7 @@ PROGRAMS = {"node": "main_socketcan.c", "harness": "harness.c"}
 # the Python modules the calibration header is written from
 CALIB_INPUTS = ("controller/estimator.py", "controller/policies.py", "controller/node.py",
                 "plant_emulator/params.py", "dbc/codec.py", "dbc/paramblock.py", "dbc/auth.py",
-                "dbc/database.py")
+                "dbc/database.py", "dbc/protocol.py")
 WARNINGS = ("-Wall", "-Wextra", "-Werror", "-pedantic")
 # -ffp-contract=off: no fused multiply-adds, so the arithmetic is the Python controller's
 CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fstack-usage", "-fcallgraph-info=su",

@@ -26,6 +26,7 @@ from controller.policies import (
     kw2_policy,
     rbf_centers,
 )
+from dbc import protocol
 from dbc.auth import KEY_MAX_BYTES, TAG_DOMAIN
 from dbc.codec import MAX_LOST
 from dbc.database import (
@@ -94,6 +95,9 @@ def header() -> str:
                  for name in ("kw2", "rbf-paper", "rbf-rich", "rlmcmc")})
     lines += [f"#define VAWT_CAL_{k} ({int(v)})" for k, v in ints.items()]
     lines.append(f'#define VAWT_CAL_TAG_DOMAIN "{TAG_DOMAIN.decode("ascii")}"')
+    # the words of the node processes' pipe protocol, which the C node speaks too
+    lines += [f'#define VAWT_CAL_PIPE_{word} "{getattr(protocol, word)}"'
+              for word in ("READY", "STOP", "ERROR", "REPORT")]
     f = est.f
     lines.append(f"static const double vawt_cal_f[3][3] = {c_array(f)};")
     n_gain = [int(n) for n in est.n_gain]

@@ -21,6 +21,7 @@ from controller.thetas import load_theta, shipped_theta_path
 from dbc.auth import controller_auth
 from dbc.database import POLICY_IDS
 from dbc.errors import SpecError
+from dbc.protocol import ERROR, STOP
 
 
 def node_arguments(spec: str, channel: str, key_file: str | None) -> list[str]:
@@ -52,7 +53,7 @@ def read_line() -> str:
 
 def main() -> int:
     first = read_line()
-    if first.strip() in ("", "STOP"):  # stopped before it was configured
+    if first.strip() in ("", STOP):  # stopped before it was configured
         return 0
     conf = json.loads(first)
     try:
@@ -74,7 +75,7 @@ def main() -> int:
 
 def _error(line: str) -> int:
     """The one ERROR line the supervisor turns into bench's one-line error (exit status 2)."""
-    sys.stdout.write(f"ERROR {line}\n")
+    sys.stdout.write(f"{ERROR}{line}\n")
     sys.stdout.flush()
     return 1
 

@@ -186,7 +186,7 @@ int main(int argc, char **argv)
             return 2;
         }
     }
-    printf("REPORT ");
+    fputs(VAWT_CAL_PIPE_REPORT, stdout);
     vawt_host_report(stdout, &node);
     printf("\n");
     return 0;

@@ -1,7 +1,7 @@
 /* The C controller node on Linux SocketCAN: a raw CAN socket with kernel receive filters for the
  * frames the controller consumes, the node core (vawt_node.c) and the pipe protocol of
- * bench/orchestration/protocol.py: "READY" once the socket is bound, STOP or end of stdin to
- * stop, "REPORT {json}" at the end; bad input is "ERROR <line>" and exit status 1. It stops by
+ * dbc/protocol.py (its words from vawt_calib.h): READY once the socket is bound, STOP or end of
+ * stdin to stop, REPORT {json} at the end; bad input is ERROR <line> and exit status 1. It stops by
  * itself when the plant reports DONE. Started by python -m controller.c.child, which checks the
  * controller spec and the key file and then execs this program (docs/c-controller.md). */
 #define _DEFAULT_SOURCE
@@ -86,7 +86,7 @@ static int stdin_says_stop(void)
         return 1;
     used += (size_t)got;
     buf[used] = '\0';
-    if (strstr(buf, "STOP") != NULL)
+    if (strstr(buf, VAWT_CAL_PIPE_STOP) != NULL)
         return 1;
     if (used > sizeof buf / 2) /* keep only the tail: a STOP may straddle reads */
         used = 0;
@@ -113,12 +113,12 @@ int main(int argc, char **argv)
     double next_cycle;
     signal(SIGINT, SIG_IGN); /* the supervisor stops its children through stdin */
     if (vawt_host_parse(argc, argv, &host, err, sizeof err) != 0 || host.channel == NULL) {
-        printf("ERROR controller c node: %s\n", host.channel ? err : "--channel is required");
+        printf(VAWT_CAL_PIPE_ERROR "controller c node: %s\n", host.channel ? err : "--channel is required");
         return 1;
     }
     fd = open_socket(host.channel);
     if (fd < 0) {
-        printf("ERROR controller c node: cannot open SocketCAN %s: %s\n", host.channel,
+        printf(VAWT_CAL_PIPE_ERROR "controller c node: cannot open SocketCAN %s: %s\n", host.channel,
                strerror(errno));
         return 1;
     }
@@ -127,7 +127,7 @@ int main(int argc, char **argv)
     if (host.key_len == 0)
         fprintf(stderr, "controller: no parameter key (--key-file or BENCH_PARAM_KEY_FILE): "
                         "parameter blocks are accepted on CRC-32 alone, unauthenticated\n");
-    printf("READY\n");
+    printf(VAWT_CAL_PIPE_READY "\n");
     fflush(stdout);
     next_cycle = now_s() + VAWT_CAL_DT_S;
     while (!node.done) {
@@ -154,7 +154,7 @@ int main(int argc, char **argv)
         }
     }
     close(fd);
-    printf("REPORT ");
+    fputs(VAWT_CAL_PIPE_REPORT, stdout);
     vawt_host_report(stdout, &node);
     printf("\n");
     fflush(stdout);

@@ -50,6 +50,7 @@ from dbc.auth import load_key
 from dbc.codec import Encoder
 from dbc.database import FAULT_BITS, MODE_CONTROLLER, MODE_DONE, MODE_PROTECTION, MODE_SAFE_LAW
 from dbc.paramblock import param_block_frames
+from dbc.protocol import SAFE_AFTER_TICKS
 from tests.vcan.conftest import raw_can_socket
 
 REPO = guest.REPO
@@ -64,7 +65,6 @@ TICKS = 200
 LOCKSTEP_TIMEOUT_S = 10.0
 KILL_TICK = 60
 KILL_LOCKSTEP_TIMEOUT_S = 1.0          # after the kill: 10 such waits, then the safe law
-SAFE_AFTER_TICKS = 10                  # bus.md: controller silent 100 ms -> safe law
 RUN_TIMEOUT_S = 900.0                  # every process of the fixture, from its start (under load
                                        # in the guest, imports alone took 150-300 s per process)
 QUIET_S = 0.5

@@ -37,6 +37,7 @@ import pytest
 
 from bench import guest, vcan
 from bench.soak_resources import is_c_node, parent_pid
+from dbc.protocol import SAFE_AFTER_TICKS
 from tests.vcan.conftest import raw_can_socket
 
 REPO = guest.REPO
@@ -47,7 +48,6 @@ ENERGY_TOLERANCE = 1e-3  # the issue's 0.1 %
 LOCKSTEP_TIMEOUT_S = 10.0  # the reference run must never time out a tick
 KILL_TICK = 60
 KILL_LOCKSTEP_TIMEOUT_S = 1.0
-SAFE_AFTER_TICKS = 10  # docs/bus.md: 10 silent periods, then the plant's safe law
 RUN_TIMEOUT_S = 600.0
 PLANT_STATUS, CTRL_COMMAND = 0x130, 0x110
 CAN_FRAME = struct.Struct("=IB3x8s")
