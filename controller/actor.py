@@ -37,7 +37,7 @@ N_OBS = 6
 WIDTH_MAX = 1024                 # neurons per layer
 LAYERS_MAX = 8
 VALUE_MAX = 1.0e6                # |weight|, |bias|: far beyond it the sums could overflow
-CUT_IN_MAX = 40.0                # rad/s: the overspeed trip
+CUT_IN_MAX = PlantParams.omega_trip_rad_s  # rad/s: a guard ends at the nominal overspeed trip
 # observation = (estimate - OBS_OFFSET) * OBS_SCALE: each RBFNN input range mapped to -1 .. 1
 # (a scale of 0 drops an input: DROP_ECHO, I_L and V_L, the echo of the last command)
 OBS_OFFSET = np.array([0.5 * (lo + hi) for lo, hi in RBF_RANGES])

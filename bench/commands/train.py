@@ -126,7 +126,7 @@ def run_ddpg(args) -> int:
     import shutil
     from pathlib import Path
 
-    from controller.actor import SHIPPED_ACTOR
+    from controller.actor import CUT_IN_MAX, SHIPPED_ACTOR
     from dbc.errors import SpecError
 
     given = [n for n in RLMCMC_ONLY if getattr(args, n) is not None]
@@ -158,13 +158,14 @@ def run_ddpg(args) -> int:
     cfg.n_steps = args.n_steps or cfg.n_steps
     cfg.inputs = args.inputs or cfg.inputs
     if args.cut_in is not None:
-        if not 0.0 <= args.cut_in <= 30.0:
-            raise SpecError(f"--cut-in must be within 0 .. 30 rad/s, got {args.cut_in:g}")
+        if not 0.0 <= args.cut_in <= CUT_IN_MAX:
+            raise SpecError(f"--cut-in must be within 0 .. {CUT_IN_MAX:g} rad/s, "
+                            f"got {args.cut_in:g}")
         cfg.cut_in_rad_s = args.cut_in
     if args.cut_full is not None:
-        if not cfg.cut_in_rad_s <= args.cut_full <= 30.0:
-            raise SpecError(f"--cut-full must be within the cut-in ({cfg.cut_in_rad_s:g}) .. 30 "
-                            f"rad/s, got {args.cut_full:g}")
+        if not cfg.cut_in_rad_s <= args.cut_full <= CUT_IN_MAX:
+            raise SpecError(f"--cut-full must be within the cut-in ({cfg.cut_in_rad_s:g}) .. "
+                            f"{CUT_IN_MAX:g} rad/s, got {args.cut_full:g}")
         cfg.cut_full_rad_s = args.cut_full
     with writing(outputs):
         doc = train_ddpg(cfg, out)
