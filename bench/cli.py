@@ -7,7 +7,12 @@ import importlib
 import sys
 
 from bench.commands import VERBS
-from bench.commands.common import EXIT_TERMINATED, interrupt_status, sigterm_as_interrupt
+from bench.commands.common import (
+    EXIT_TERMINATED,
+    interrupt_status,
+    sigterm_as_interrupt,
+    with_flags,
+)
 from dbc.errors import SpecError
 
 
@@ -41,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             return int(args.func(args) or 0)
         except SpecError as exc:
-            sys.stderr.write(f"bench {args.verb}: error: {exc}\n")
+            sys.stderr.write(f"bench {args.verb}: error: {with_flags(str(exc))}\n")
             return 2
         except KeyboardInterrupt:
             status = interrupt_status()

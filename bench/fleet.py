@@ -29,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from bench.commands.common import with_flags  # a turbine's error, as the CLI says it
 from dbc.errors import SpecError
 from learner.engine import Engine, LocalPool, using
 from learner.twin import Twin
@@ -142,7 +143,7 @@ def relearn_turbine(cfg: FleetConfig, turbine: TurbineLogs) -> dict:
         info = report["twin_info"]
         scores = heldout(cfg, str(folder / "theta.json"), info["file"], info["truth"])
     except Exception as exc:  # noqa: BLE001 (a turbine's failure must not stop the fleet)
-        why = str(exc) if isinstance(exc, SpecError) else f"{type(exc).__name__}: {exc}"
+        why = with_flags(str(exc)) if isinstance(exc, SpecError) else f"{type(exc).__name__}: {exc}"
         return dict(row, status="skipped", error=why.splitlines()[0] if why else type(exc).__name__,
                     wall_s=time.perf_counter() - t0)
     guard = report["guard"]

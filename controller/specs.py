@@ -92,7 +92,7 @@ def parse_controller(spec: str) -> ControllerSpec:
     if spec.startswith(C_PREFIX):
         c_inner_spec(spec)
         raise SpecError(f"controller '{spec}' is the C node and needs a kernel CAN bus: it runs "
-                        "only as its own process on SocketCAN (bench run --interface socketcan; "
+                        "only as its own process on SocketCAN (`bench run --interface socketcan`; "
                         "docs/c-controller.md)")
     raise SpecError(f"unknown controller '{spec}' ({KNOWN})")
 

@@ -59,7 +59,7 @@ class BusConfig:
         threads = self.threads if nodes == "auto" else nodes == "threads"
         if not threads and self.interface == "virtual":
             raise SpecError("the 'virtual' interface only connects threads of one process: "
-                            "use --nodes threads (the default) or --interface socketcan")
+                            "use `nodes` threads (the default) or `interface` socketcan")
         return threads
 
     def describe(self) -> str:
@@ -80,7 +80,7 @@ class BusConfig:
             return can.Bus(interface=self.interface, channel=self.channel, **options)
         except (can.CanError, OSError, ImportError, ValueError) as exc:
             raise SpecError(f"cannot open CAN bus {self.describe()}: {exc} (for SocketCAN: "
-                            "`bench vcan up`; or pass --interface virtual)") from None
+                            "`bench vcan up`; or pass `interface` virtual)") from None
 
 
 class FrameTap(queue.Queue):
@@ -223,7 +223,7 @@ def resolve_bus(interface: str | None = None, channel: str | None = None) -> Bus
             channel = ("vcan0" if interface == "socketcan" else
                        _fresh_virtual_channel() if interface == "virtual" else None)
             if channel is None:
-                raise SpecError(f"--interface {interface} needs --channel")
+                raise SpecError(f"`interface` {interface} needs `channel`")
         return BusConfig(interface, str(channel), "arguments")
     config = _python_can_config(channel)
     if config is not None:

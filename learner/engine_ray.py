@@ -75,12 +75,12 @@ def probe(address: str) -> None:
     ``ray://``) opens within PROBE_S."""
     host, sep, port = address.removeprefix("ray://").rpartition(":")
     if not sep or not host or not port.isdigit():
-        raise SpecError(f"--ray-address '{address}': expected HOST:PORT (or ray://HOST:PORT)")
+        raise SpecError(f"`address` '{address}': expected HOST:PORT (or ray://HOST:PORT)")
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_S).close()
     except OSError as exc:
         why = "timed out" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc)).lower()
-        raise SpecError(f"--ray-address {address}: cannot reach a Ray cluster there ({why} "
+        raise SpecError(f"`address` {address}: cannot reach a Ray cluster there ({why} "
                         f"after at most {PROBE_S:g} s)") from None
 
 

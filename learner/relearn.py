@@ -134,19 +134,19 @@ class RelearnConfig:
 def _check(cfg: RelearnConfig) -> None:
     check_mh_settings(cfg.iterations, cfg.chains, cfg.step)
     if cfg.q is not None and not cfg.q > 0:
-        raise SpecError("--q must be > 0")
+        raise SpecError("`q` must be > 0")
     if not (np.isfinite(cfg.window_s) and cfg.window_s >= MIN_WINDOW_S):
-        raise SpecError(f"--window must be >= {MIN_WINDOW_S:g} s of simulated time")
+        raise SpecError(f"`window_s` must be >= {MIN_WINDOW_S:g} s of simulated time")
     if abs(cfg.window_s / DT_TICK_S - round(cfg.window_s / DT_TICK_S)) > 1e-6:
-        raise SpecError("--window must be a whole number of 10 ms control ticks")
+        raise SpecError("`window_s` must be a whole number of 10 ms control ticks")
     if cfg.max_windows is not None and cfg.max_windows < 1:
-        raise SpecError("--max-windows must be >= 1")
+        raise SpecError("`max_windows` must be >= 1")
     if cfg.plant and cfg.twin != "nominal":
-        raise SpecError("--plant sets the learner's model only with --twin nominal (the twin "
+        raise SpecError("`plant` sets the learner's model only with `twin` nominal (the twin "
                         f"'{cfg.twin}' is the model otherwise)")
-    outputs = [(Path(cfg.out), "--out"), (cfg.report_dir / "report.json", "--report")]
+    outputs = [(Path(cfg.out), "`out`"), (cfg.report_dir / "report.json", "`report`")]
     if cfg.twin_out is not None:
-        outputs.append((cfg.twin_out, "the twin beside --out"))
+        outputs.append((cfg.twin_out, "the twin beside `out`"))
     for path, what in outputs:
         check_writable(path, what)
 
@@ -174,7 +174,7 @@ def _windows_of(cfg: RelearnConfig
             except SpecError:
                 raise SpecError(f"log {run.name} was recorded on the evaluation wind '{wind}' "
                                 "(random winds with seed < 1000 judge controllers): relearn on "
-                                "training winds, or pass --allow-evaluation-winds") from None
+                                "training winds, or pass `allow_evaluation_winds`") from None
         if not run.complete:  # said on the console too, not only in report.json's runs
             warnings.append(f"log {run.name} was cut short (no MCAP summary or footer: its "
                             f"recorder did not finish); using its first "
@@ -189,7 +189,7 @@ def _windows_of(cfg: RelearnConfig
         longest = max(r.n_ticks for r in runs) * DT_TICK_S
         skipped = sum(len(c.skipped) for c in cut)
         raise SpecError(f"no usable window of {cfg.window_s:g} s in the logs (longest run "
-                        f"{longest:.1f} s, {skipped} window(s) skipped): give a shorter --window "
+                        f"{longest:.1f} s, {skipped} window(s) skipped): give a shorter `window_s` "
                         "or longer logs")
     if cfg.max_windows is not None and len(windows) > cfg.max_windows:
         keep = np.unique(np.linspace(0, len(windows) - 1, cfg.max_windows).round().astype(int))

@@ -276,7 +276,7 @@ def gusts_table(folder: Path) -> dict:
         classes = {name: {"winds": row["winds"], "controllers": row["controllers"]}
                    for name, row in doc["classes"].items()}
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise SpecError(f"--gusts {_shown(folder)}: not a `bench gusts` report ({path.name}: "
+        raise SpecError(f"`gusts` {_shown(folder)}: not a `bench gusts` report ({path.name}: "
                         f"{exc})") from None
     return {"source": _shown(folder), "duration_s": doc.get("duration_s"),
             "mpc": doc.get("mpc"), "classes": classes}

@@ -203,11 +203,11 @@ def check_out(out: Path, grid: Grid) -> None:
     try:
         held = json.loads(saved.read_text())
     except (OSError, ValueError) as exc:
-        raise SpecError(f"--out {out}: {saved} is not readable as a grid ({exc}); give another "
-                        "--out") from None
+        raise SpecError(f"`out` {out}: {saved} is not readable as a grid ({exc}); give another "
+                        "`out`") from None
     if held != asdict(grid):
-        raise SpecError(f"--out {out}: holds a sweep of another grid ({saved}); give another "
-                        "--out or the same grid")
+        raise SpecError(f"`out` {out}: holds a sweep of another grid ({saved}); give another "
+                        "`out` or the same grid")
 
 
 def sweep(grid: Grid, out: Path, engine: Engine,

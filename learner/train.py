@@ -77,17 +77,17 @@ def check_mh_settings(iterations: int | None, chains: int, step: float | None,
     q finite and > 0, and the chains' samples within this machine's memory."""
 
     if iterations is not None and iterations < POINT_ESTIMATE_LAST:
-        raise SpecError(f"--iterations must be >= {POINT_ESTIMATE_LAST} (the point estimate is "
+        raise SpecError(f"`iterations` must be >= {POINT_ESTIMATE_LAST} (the point estimate is "
                         f"the last-{POINT_ESTIMATE_LAST} mean)")
     if chains < 1:
-        raise SpecError("--chains must be >= 1")
+        raise SpecError("`chains` must be >= 1")
     if step is not None and not (math.isfinite(step) and step > 0):
-        raise SpecError(f"--step must be a finite number > 0, got {step:g}")
+        raise SpecError(f"`step` must be a finite number > 0, got {step:g}")
     if q is not None and not (math.isfinite(q) and q > 0):
-        raise SpecError(f"--q must be a finite number > 0, got {q:g}")
+        raise SpecError(f"`q` must be a finite number > 0, got {q:g}")
     if iterations is not None:
         need_mb = iterations * chains * CHAIN_BYTES_PER_ITERATION * CHAIN_COPIES / 1e6
-        check_memory(need_mb, f"--iterations {iterations} with --chains {chains}",
+        check_memory(need_mb, f"`iterations` {iterations} with `chains` {chains}",
                      f"{CHAIN_BYTES_PER_ITERATION * CHAIN_COPIES} bytes per iteration and chain "
                      "for the samples")
 

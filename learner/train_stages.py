@@ -91,7 +91,7 @@ def start_theta(stage: int, policy: str, out: Path) -> np.ndarray:
         prev = DATA_DIR / f"theta_S{stage - 1}.json"
     if not prev.exists():
         raise SpecError(f"stage {stage} starts from theta_S{stage - 1}: none in {out} "
-                        f"or {DATA_DIR} (run stage {stage - 1} first or give --init)")
+                        f"or {DATA_DIR} (run stage {stage - 1} first or give `init`)")
     theta, _ = load_theta(prev)
     return theta
 
@@ -110,7 +110,7 @@ def train_stages(plan: TrainPlan) -> Iterator[StageDone]:
         extra = {}
         if stage == 4 and (theta is None or stage != plan.stages[0]):
             if policy != "rich":
-                raise SpecError("stage 4 trains the rich RBF: --policy rich (its default)")
+                raise SpecError("stage 4 trains the rich RBF: `policy` rich (its default)")
             cfg = StageConfig(stage, winds=plan.winds, duration_s=plan.duration_s)
             theta = imitation_start(out, *cfg.training_winds(), plan.noise)
             extra = {"init": f"the MPC's law fitted by the rich RBF ({IMITATION_FILES[0]})"}

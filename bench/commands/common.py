@@ -7,6 +7,7 @@ import argparse
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import sys
@@ -230,6 +231,23 @@ def writing(outputs: Iterable[Output], inputs: Iterable[str | Path] = ()) -> Ite
         for path in fresh:
             _remove(path)
         raise
+
+
+# ---- settings named in errors: the flag that sets each -----------------------------------------
+
+# Lower layers name a setting in their errors by its field, in backquotes ("`window_s` must be
+# >= 10 s"); the one-line error of a verb names the flag the user typed instead.
+FLAGS = {"iterations": "--iterations", "chains": "--chains", "step": "--step", "q": "--q",
+         "window_s": "--window", "max_windows": "--max-windows", "plant": "--plant",
+         "twin": "--twin", "out": "--out", "report": "--report", "init": "--init",
+         "allow_evaluation_winds": "--allow-evaluation-winds", "policy": "--policy",
+         "nodes": "--nodes", "interface": "--interface", "channel": "--channel",
+         "address": "--ray-address", "gusts": "--gusts"}
+
+
+def with_flags(message: str) -> str:
+    """``message`` with each backquoted field of :data:`FLAGS` written as its flag."""
+    return re.sub(r"`(\w+)`", lambda m: FLAGS.get(m.group(1), m.group(0)), message)
 
 
 # ---- SIGTERM is Ctrl-C: the same clean stop, exit status 143 -------------------------------------
