@@ -48,7 +48,14 @@ import pytest
 from bench import guest, vcan
 from dbc.auth import load_key
 from dbc.codec import Encoder
-from dbc.database import FAULT_BITS, MODE_CONTROLLER, MODE_DONE, MODE_PROTECTION, MODE_SAFE_LAW
+from dbc.database import (
+    FAULT_BITS,
+    MODE_CONTROLLER,
+    MODE_DONE,
+    MODE_PROTECTION,
+    MODE_SAFE_LAW,
+    value_table_kind,
+)
 from dbc.paramblock import param_block_frames
 from dbc.protocol import SAFE_AFTER_TICKS
 from tests.vcan.conftest import raw_can_socket
@@ -619,12 +626,14 @@ def test_recorder_mcap_equals_what_candump_heard(runs: Collected, db, tmp_path: 
                 f"from timestamp order at {swapped} positions")
 
     # decoded: the recorder's JSON channels = cantools on candump's frames, message by message
+    # (names for a VAL_ table of kind Names; Numbers and Bits tables stay numbers, docs/bus.md)
     for message in db.messages:
+        named = {s.name for s in message.signals if value_table_kind(s) == "Names"}
         expected = []
         for m in dumped:
             if m.arbitration_id == message.frame_id and not m.is_extended_id:
                 values = message.decode(bytes(m.data), decode_choices=True, scaling=True)
-                expected.append({k: str(v) if isinstance(
+                expected.append({k: (str(v) if k in named else v.value) if isinstance(
                     v, cantools.database.namedsignalvalue.NamedSignalValue) else v
                     for k, v in values.items()})
         assert [v for _, v in read_decoded(files, message.name)] == expected, message.name
