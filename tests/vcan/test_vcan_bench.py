@@ -48,7 +48,16 @@ import pytest
 from bench import guest, vcan
 from dbc.auth import load_key
 from dbc.codec import Encoder
+from dbc.database import (
+    FAULT_BITS,
+    MODE_CONTROLLER,
+    MODE_DONE,
+    MODE_PROTECTION,
+    MODE_SAFE_LAW,
+    value_table_kind,
+)
 from dbc.paramblock import param_block_frames
+from dbc.protocol import SAFE_AFTER_TICKS
 from tests.vcan.conftest import raw_can_socket
 
 REPO = guest.REPO
@@ -63,7 +72,6 @@ TICKS = 200
 LOCKSTEP_TIMEOUT_S = 10.0
 KILL_TICK = 60
 KILL_LOCKSTEP_TIMEOUT_S = 1.0          # after the kill: 10 such waits, then the safe law
-SAFE_AFTER_TICKS = 10                  # bus.md: controller silent 100 ms -> safe law
 RUN_TIMEOUT_S = 900.0                  # every process of the fixture, from its start (under load
                                        # in the guest, imports alone took 150-300 s per process)
 QUIET_S = 0.5
@@ -91,8 +99,7 @@ RCVLIST_ROW = re.compile(r"^\s*(\S+)\s+([0-9a-fA-F]+)\s+([0-9a-fA-F]+)\s+(\S+)\s
                          r"\s+(\S+)\s*$")
 
 I_MAX_A = 10.0  # plant-model.md (PlantParams.i_max_a; not imported: numpy costs a minute here)
-MODE_CONTROLLER, MODE_SAFE_LAW, MODE_PROTECTION, MODE_DONE = 1, 2, 3, 4
-F_CMD_TIMEOUT = 4
+F_CMD_TIMEOUT = FAULT_BITS["command_timeout"]
 
 
 # ---- helpers: the kernel's view ------------------------------------------------------------------
@@ -619,12 +626,14 @@ def test_recorder_mcap_equals_what_candump_heard(runs: Collected, db, tmp_path: 
                 f"from timestamp order at {swapped} positions")
 
     # decoded: the recorder's JSON channels = cantools on candump's frames, message by message
+    # (names for a VAL_ table of kind Names; Numbers and Bits tables stay numbers, docs/bus.md)
     for message in db.messages:
+        named = {s.name for s in message.signals if value_table_kind(s) == "Names"}
         expected = []
         for m in dumped:
             if m.arbitration_id == message.frame_id and not m.is_extended_id:
                 values = message.decode(bytes(m.data), decode_choices=True, scaling=True)
-                expected.append({k: str(v) if isinstance(
+                expected.append({k: (str(v) if k in named else v.value) if isinstance(
                     v, cantools.database.namedsignalvalue.NamedSignalValue) else v
                     for k, v in values.items()})
         assert [v for _, v in read_decoded(files, message.name)] == expected, message.name
