@@ -20,7 +20,8 @@ from typing import Any
 import can
 import cantools
 
-from dbc.frames import in_range, length_ok, limits
+from dbc.database import value_table_kind
+from dbc.frames import BAD_DLC, OUT_OF_RANGE, in_range, length_ok, limits
 
 TOPIC_RAW = "/can/raw"
 TOPIC_PREFIX = "/can/"
@@ -60,10 +61,11 @@ def _is_integral(x: float) -> bool:
 
 
 def signal_json_type(signal: cantools.database.can.Signal) -> str | list[str]:
-    """JSON type of a decoded signal: string for choices (a raw value without a choice name stays an
-    integer), integer when raw, scale and offset are integers, number otherwise (null allowed for
-    IEEE floats, whose NaN/inf JSON cannot carry)."""
-    if signal.choices:
+    """JSON type of a decoded signal: string for choices of a ``Names`` table (a raw value without
+    a choice name stays an integer; ``Numbers`` and ``Bits`` tables stay numbers,
+    :func:`dbc.database.value_table_kind`), integer when raw, scale and offset are integers,
+    number otherwise (null allowed for IEEE floats, whose NaN/inf JSON cannot carry)."""
+    if value_table_kind(signal) == "Names":
         return ["string", "integer"]
     if signal.is_float:
         return ["number", "null"]
@@ -73,7 +75,8 @@ def signal_json_type(signal: cantools.database.can.Signal) -> str | list[str]:
 
 
 def signal_schema(signal: cantools.database.can.Signal) -> dict[str, Any]:
-    """JSON schema of one signal: type, description (comment and unit), minimum/maximum, choices."""
+    """JSON schema of one signal: type, description (comment and unit), minimum/maximum, choices
+    (``bits`` for a table of bit masks)."""
     prop: dict[str, Any] = {"type": signal_json_type(signal)}
     description = (signal.comment or "").strip()
     if signal.unit:
@@ -86,8 +89,9 @@ def signal_schema(signal: cantools.database.can.Signal) -> dict[str, Any]:
         prop["minimum"] = signal.minimum
     if signal.maximum is not None:
         prop["maximum"] = signal.maximum
-    if signal.choices:
-        prop["choices"] = {str(int(k)): str(v) for k, v in signal.choices.items()}  # annotation
+    if signal.choices:  # annotation
+        key = "bits" if value_table_kind(signal) == "Bits" else "choices"
+        prop[key] = {str(int(k)): str(v) for k, v in signal.choices.items()}
     return prop
 
 
@@ -179,8 +183,8 @@ class FrameDecoder:
     """Decodes frames through a cantools database into JSON-ready dicts under the one validation
     rule of :mod:`dbc.frames` (exact length, cantools decode, DBC min/max with half a step of
     slack; a value within the slack is written onto its bound, so the schema's minimum/maximum
-    hold exactly). Failures raise :class:`DecodeFailure` with reason ``dlc``, ``decode`` or
-    ``out_of_range``."""
+    hold exactly). Failures raise :class:`DecodeFailure` with the rule's reason, ``bad_dlc`` or
+    ``out_of_range`` (a cantools decode error included)."""
 
     def __init__(self, db: cantools.database.Database):
         self.db = db
@@ -199,30 +203,32 @@ class FrameDecoder:
     def decode(self, message: cantools.database.can.Message, msg: can.Message) -> dict[str, Any]:
         data = bytes(msg.data)
         if not length_ok(message, msg):
-            raise DecodeFailure("dlc", f"{message.name}: {len(data)} bytes, DBC says {message.length}")
+            raise DecodeFailure(BAD_DLC,
+                                f"{message.name}: {len(data)} bytes, DBC says {message.length}")
         try:
             values = message.decode(data, decode_choices=True, scaling=True,
                                     allow_truncated=False, allow_excess=False)
         except Exception as exc:  # cantools raises DecodeError, ValueError, KeyError, ...
-            raise DecodeFailure("decode", f"{message.name}: {exc}") from exc
+            raise DecodeFailure(OUT_OF_RANGE, f"{message.name}: {exc}") from exc
         out: dict[str, Any] = {}
         for name, kind, limit in self._plans[message.name]:
             if name not in values:
                 continue  # a multiplexed signal of another multiplexer value
             v = values[name]
-            if isinstance(v, cantools.database.namedsignalvalue.NamedSignalValue):
+            if isinstance(v, cantools.database.namedsignalvalue.NamedSignalValue) and \
+                    kind == ["string", "integer"]:
                 number, shown = v.value, str(v.name)
             else:
-                number = v
+                number = getattr(v, "value", v)  # a Numbers or Bits table's name: its number
                 if kind == ["number", "null"]:
-                    shown = float(v) if math.isfinite(v) else None
+                    shown = float(number) if math.isfinite(number) else None
                 elif kind == "integer" or kind == ["string", "integer"]:
-                    shown = int(v)
+                    shown = int(number)
                 else:
-                    shown = float(v)
+                    shown = float(number)
             if limit is not None:
                 if not in_range(number, limit):
-                    raise DecodeFailure("out_of_range", f"{message.name}.{name} = {number}")
+                    raise DecodeFailure(OUT_OF_RANGE, f"{message.name}.{name} = {number}")
                 if not isinstance(shown, str):  # within the slack: onto the bound
                     if shown < limit.minimum:
                         shown = type(shown)(limit.minimum)

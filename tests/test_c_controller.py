@@ -17,6 +17,7 @@ core driven through the test harness binary (controller/c/harness.c), frame by f
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 from pathlib import Path
 
@@ -39,9 +40,10 @@ from controller.thetas import DATA_DIR, load_theta, shipped_theta_path
 from dbc.auth import ParamKey, block_tag
 from dbc.bus import BusConfig
 from dbc.codec import Decoder, Encoder
-from dbc.database import POLICY_IDS
+from dbc.database import HEALTH_BITS, POLICY_IDS
 from dbc.mcap_reader import read_raw
 from dbc.paramblock import param_block_frames
+from dbc.protocol import ERROR, READY, REPORT, STOP
 from plant_emulator.params import PlantParams
 
 WIND, SEED, DURATION_S = "dryden:seed=3", 5, 20.0
@@ -67,8 +69,8 @@ def drive(build: Build, args: list[str], lines: list[str]) -> tuple[list[tuple[i
         if line.startswith("TX "):
             _, can_id, hexdata = line.split()
             sent.append((int(can_id), bytes.fromhex(hexdata)))
-        elif line.startswith("REPORT "):
-            report = json.loads(line[len("REPORT "):])
+        elif line.startswith(REPORT):
+            report = json.loads(line[len(REPORT):])
     assert report is not None
     return sent, report
 
@@ -348,6 +350,36 @@ def test_generated_codec_is_cantools_output_and_not_committed(build: Build,
                              text=True, check=True).stdout.split()
     assert not {"controller/c/vawt.h", "controller/c/vawt.c", "controller/c/vawt_calib.h"} & set(
         tracked)
+
+
+def test_calibration_tables_are_the_generated_codecs_choices(build: Build) -> None:
+    """The calibration header's Health bits and policy ids (written from dbc.database) equal the
+    choice #defines cantools generates from the DBC's VAL_ tables: the C node's copies, tied."""
+    define = re.compile(r"#define (VAWT_\w+) \((\d+)u?\)")
+    calib = dict(define.findall((build.folder / "gen" / "vawt_calib.h").read_text()))
+    codec = dict(define.findall(build.codec[0].read_text()))
+    pairs = {f"VAWT_CAL_H_{n.upper()}": f"VAWT_CTRL_STATUS_HEALTH_{n.upper()}_CHOICE"
+             for n in HEALTH_BITS}
+    pairs |= {f"VAWT_CAL_POLICY_{c}": f"VAWT_CTRL_STATUS_POLICY_ID_{c}_CHOICE"
+              for c in (n.upper().replace("-", "_") for n in POLICY_IDS)
+              if f"VAWT_CAL_POLICY_{c}" in calib}
+    assert {k for k in calib if k.startswith(("VAWT_CAL_H_", "VAWT_CAL_POLICY_"))} == set(pairs)
+    for cal, generated in pairs.items():
+        assert calib[cal] == codec[generated], (cal, generated)
+
+
+def test_the_c_node_speaks_the_pipe_protocol_of_dbc(build: Build) -> None:
+    """The C sources name no word of the pipe protocol themselves: they use the calibration
+    header's VAWT_CAL_PIPE_*, written from dbc.protocol."""
+    calib = dict(re.findall(r'#define VAWT_CAL_PIPE_(\w+) "([^"]*)"',
+                            (build.folder / "gen" / "vawt_calib.h").read_text()))
+    assert calib == {"READY": READY, "STOP": STOP, "ERROR": ERROR, "REPORT": REPORT}
+    for source in sorted((ROOT / "controller" / "c").glob("*.[ch]")):
+        code = re.sub(r"/\*.*?\*/", "", source.read_text(), flags=re.S)  # comments aside
+        for word in calib.values():
+            assert f'"{word.strip()}' not in code, (source.name, word)
+    main = (ROOT / "controller" / "c" / "main_socketcan.c").read_text()
+    assert all(f"VAWT_CAL_PIPE_{word}" in main for word in calib)
 
 
 def test_c_spec_on_the_virtual_bus_is_one_line_exit_2(capsys) -> None:
