@@ -12,10 +12,10 @@ import time
 import numpy as np
 
 from controller.policies import rbf_policy
-from learner.perf import mh_iterations_per_s
-from learner.simulator import Scenario
+from learner.mh.perf import mh_iterations_per_s
+from learner.sim.simulator import Scenario
 from plant_emulator.params import PlantParams
-from plant_emulator.wind import parse_wind
+from plant_emulator.winds.wind import parse_wind
 
 ROLLOUT_S = 150.0
 

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from learner.simulator import RunResult  # noqa: E402
+from learner.sim.simulator import RunResult  # noqa: E402
 from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w  # noqa: E402
 
 

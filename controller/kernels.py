@@ -13,8 +13,8 @@ import math
 import numpy as np
 from numba import njit
 
-from controller.actor_kernel import actor_step
-from controller.mpc_kernel import mpc_step
+from controller.ddpg.actor_kernel import actor_step
+from controller.planning.mpc_kernel import mpc_step
 
 KIND_KW2, KIND_MPPT, KIND_RBF, KIND_RBF_RICH, KIND_TABLE, KIND_MPC, KIND_ACTOR = range(7)
 
@@ -29,8 +29,8 @@ RBF_M0 = RBF_SIG0 + 6
 RBF_W0 = RBF_M0 + 30
 # table: prm = [i_max, n_ticks, omega_min, d_omega, n_omega, table (n_ticks x n_omega)]
 TAB_T0 = 5
-# mpc: prm and st as controller/mpc_kernel.py lays them out
-# actor (DDPG): prm as controller/actor_kernel.py lays it out; no state
+# mpc: prm and st as controller/planning/mpc_kernel.py lays them out
+# actor (DDPG): prm as controller/ddpg/actor_kernel.py lays it out; no state
 
 
 @njit(cache=True, inline="always")

@@ -17,7 +17,8 @@ import time
 
 import numpy as np
 
-from controller import dp, estimator, kernels
+from controller import estimator, kernels
+from controller.planning import dp
 from controller.policies import rbf_policy
 from controller.runtime import ControllerRuntime
 from dbc.auth import KEY_ENV, ControllerAuth

@@ -1,7 +1,7 @@
 """The controller as it runs on a board or a bus node: estimator + policy + command quantum.
 
 One call per control period, the same sequence as the offline rollout kernel
-(:func:`learner.simulator.rollout_kernel`): estimate from the measurement, evaluate the policy,
+(:func:`learner.sim.simulator.rollout_kernel`): estimate from the measurement, evaluate the policy,
 round the command to the bus resolution.
 """
 

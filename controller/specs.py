@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.actor import actor_policy, load_actor, shipped_actor_path
-from controller.mpc import mpc_policy, parse_mpc
-from controller.oracle import oracle_policy
+from controller.ddpg.actor import actor_policy, load_actor, shipped_actor_path
+from controller.planning.mpc import mpc_policy, parse_mpc
+from controller.planning.oracle import oracle_policy
 from controller.policies import Policy, kw2_policy, mppt_policy, rbf_policy
 from controller.thetas import load_theta, shipped_theta_path
 from controller.twin import kw2_twin_policy, twin_file_plant

@@ -1,7 +1,7 @@
 """The TWIN file's plant knobs and the optimal-torque law on a twin (docs/learning.md,
 "Identifying the twin" and "Relearning on the twin"; docs/cli.md, controller specs).
 
-A TWIN file (written by :class:`learner.twin.Twin`) is one JSON object with ``"format":
+A TWIN file (written by :class:`learner.twin.twin.Twin`) is one JSON object with ``"format":
 "vawt-twin"``, ``"version": 1`` and ``"knobs"``: each variation knob of docs/plant-model.md
 (inertia, friction, cp_amp, tsr_scale) with its ``value`` (a factor on the nominal) and standard
 error ``se``. This module is the one reader of that part (:func:`twin_knobs`), so the controller

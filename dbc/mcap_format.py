@@ -7,7 +7,7 @@ decoded under a schema generated from the DBC (:func:`message_schema`, units as 
 by :class:`FrameDecoder`, which raises :class:`DecodeFailure` for any other frame. Times are the
 frame's python-can timestamp in integer ns (:func:`timestamp_ns`). Rotated files:
 ``run.mcap``, ``run-001.mcap``, ... (:func:`rotated_path`, :func:`rotated_files`). The writer is
-bench/recorder.py, the reader :mod:`dbc.mcap_reader`."""
+bench/recorder/recorder.py, the reader :mod:`dbc.mcap_reader`."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Read the bench's MCAP logs (dbc.mcap_format, written by bench/recorder.py) back: windows of one DBC message, raw frames, metadata.
+"""Read the bench's MCAP logs (dbc.mcap_format, written by bench/recorder/recorder.py) back: windows of one DBC message, raw frames, metadata.
 
 Complete files are read through mcap's indexed reader (``make_reader(...).iter_messages(topics=...,
 time range)``, which seeks only the chunks that hold the topic and the window). A file cut short by a

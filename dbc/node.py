@@ -1,7 +1,7 @@
 """One base class for every process on the bus: :class:`Node` owns the bus, the Notifier and the cycle.
 
 The plant (plant_emulator/node.py), the controller (controller/node.py), the recorder
-(bench/recorder.py) and the test fault injector supply only what differs: class attributes
+(bench/recorder/recorder.py) and the test fault injector supply only what differs: class attributes
 ``role``, ``consumes`` (DBC message names decoded; ``None`` = all) and
 ``receive_buffer_bytes``; hooks ``on_raw``, ``on_frame``, ``main`` and ``result``. The base
 provides ``send`` (strict encode, counter, CRC), ``send_raw``, ``start`` / ``stop`` / ``run`` /

@@ -10,11 +10,10 @@ import os
 from pathlib import Path
 
 
-def _kernel_cache_dir() -> str:
-    root = Path(__file__).resolve().parent.parent
+def _kernel_cache_dir(root: Path = Path(__file__).resolve().parent.parent) -> str:
     digest = hashlib.sha256()
     for pkg in ("plant_emulator", "controller", "learner", "bench"):
-        for path in sorted((root / pkg).glob("*.py")):
+        for path in sorted((root / pkg).rglob("*.py")):
             source = path.read_bytes()
             if b"njit" in source:
                 digest.update(source)

@@ -218,7 +218,7 @@ def kw2_gain(p: PlantParams | None = None) -> float:
 BETZ_CP = 16.0 / 27.0  # no rotor extracts more than this fraction of the wind's power
 # (lo, hi) of every --plant knob, inclusive; nominal 1. Over all of them together the model's
 # figures stay finite and close its energy balance for the step, sine, Dryden and file winds of
-# plant_emulator.wind's range (tests/test_bad_input_physics.py; Kaimal: docs/wind.md, ranges).
+# plant_emulator.winds.wind's range (tests/test_bad_input_physics.py; Kaimal: docs/wind.md, ranges).
 # Below tsr_scale 0.75 or inertia 0.5 a rotor starting in a calm wind is too stiff for the step.
 KNOB_RANGES = {
     "cp_amp": (0.5, BETZ_CP / CP_STAR),  # C_p' peak a C_p* <= the Betz limit: a <= 1.486

@@ -32,7 +32,7 @@ from plant_emulator.kernels import (
 )
 from plant_emulator.noise import NoiseStream
 from plant_emulator.params import P_J, PlantParams, check_seed
-from plant_emulator.wind_checks import check_wind_samples
+from plant_emulator.winds.wind_checks import check_wind_samples
 
 FAULT_NAMES = {bit: name for name, bit in FAULT_BITS.items()}  # the DBC's Faults VAL_ table
 

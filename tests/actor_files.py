@@ -1,5 +1,5 @@
 """Actor files for tests (numpy only, no torch): random weights in the format of
-controller/actor.py."""
+controller/ddpg/actor.py."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.actor import OBS_OFFSET, OBS_SCALE
+from controller.ddpg.actor import OBS_OFFSET, OBS_SCALE
 
 
 def random_actor(path: Path, seed: int = 0, n_in: int = 6, hidden: int = 16) -> Path:

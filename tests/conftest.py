@@ -91,10 +91,10 @@ def cli(capsys: pytest.CaptureFixture[str]):
 @pytest.fixture(scope="session")
 def ray_engine():
     """One local Ray of 2 CPUs for the whole session (it takes seconds to start), shut down at
-    the end; the verbs' --engine ray joins it (learner/engine_ray.py). Skipped without Ray."""
+    the end; the verbs' --engine ray joins it (learner/engine/engine_ray.py). Skipped without Ray."""
     if missing_modules("fleet"):
         pytest.skip(extra_message("fleet", "the ray_engine fixture"))
-    import learner.engine_ray as engine_ray
+    import learner.engine.engine_ray as engine_ray
     engine = engine_ray.RayEngine(num_cpus=2)
     engine.start()
     try:

@@ -65,7 +65,7 @@ UNKNOWN_ID = 0x7E5          # in no message of the DBC
 KILL_TICK = 30              # the kill test: the controller dies as the plant begins this tick
 KILL_RUN_S = 0.6            # ... of a 60-tick run
 PUSH_TICKS, PUSH_AT, REPLAY_AT = 25, 4, 15  # the push test: block before these ticks' frames
-# the lockstep test: 200 ticks of the vcan suite's scenario (bench/vcan.py), never a timeout
+# the lockstep test: 200 ticks of the vcan suite's scenario (bench/guest/vcan.py), never a timeout
 LOCKSTEP_WIND, LOCKSTEP_NOISE_SEED, LOCKSTEP_S, LOCKSTEP_TIMEOUT_S = "dryden:seed=3", 5, 2.0, 10.0
 ENERGY_KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "energy_error_J",
                "energy_friction_J", "energy_copper_J", "ke_end_J", "max_current_A",

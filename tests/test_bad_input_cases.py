@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.oracle import solve_oracle
+from controller.planning.oracle import solve_oracle
 from controller.policies import rbf_policy
 from controller.thetas import DATA_DIR, load_theta
 from dbc.database import THETA_SIZES
 from dbc.errors import SpecError
-from learner.simulator import Scenario
+from learner.sim.simulator import Scenario
 from plant_emulator.kernels import A_SIZE, S_SIZE
 from plant_emulator.params import PlantParams
 from plant_emulator.plant import metrics_from

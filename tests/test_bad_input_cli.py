@@ -313,8 +313,8 @@ def test_diagnostics_of_one_chain_print_no_arviz_warnings(tmp_path):
     FutureWarning on import (forced here with a fresh cache folder); neither reaches stderr."""
     import matplotlib
 
-    code = ("import numpy as np; from learner.mh import Chain; "
-            "from learner.diagnostics import chain_diagnostics; n = 60; "
+    code = ("import numpy as np; from learner.mh.mh import Chain; "
+            "from learner.mh.diagnostics import chain_diagnostics; n = 60; "
             "c = Chain(np.ones((n + 1, 12)), np.zeros(n + 1), np.zeros(n), np.zeros(n, bool), "
             "np.ones(n)); d = chain_diagnostics([c]); print(d['chains'], d['rhat_max'])")
     env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "cache"),
@@ -352,7 +352,7 @@ def test_relearn_on_a_log_cut_short_says_so_on_the_console(cut_log, tmp_path, ca
     assert status == 0, err
     lines = [line for line in err.splitlines() if line.startswith("bench relearn:")]
     assert "cut short" in lines[0] and str(cut_log) in lines[0], err
-    # the other line: the twin that 42 s of log cannot pin (learner.relearn._unpinned)
+    # the other line: the twin that 42 s of log cannot pin (learner.relearn.relearn._unpinned)
     assert len(lines) == 2 and lines[1].startswith("bench relearn: warning: twin: above 1% SE"), err
     report = json.loads((tmp_path / "new.report" / "report.json").read_text())
     assert report["runs"][0]["complete"] is False

@@ -19,10 +19,10 @@ from hypothesis import strategies as st
 
 from controller.policies import SIGMA_RANGE, WEIGHT_MAX, rbf_policy
 from dbc.errors import SpecError
-from learner.simulator import Scenario
+from learner.sim.simulator import Scenario
 from plant_emulator.params import KNOB_RANGES, P_J, PlantParams
 from plant_emulator.plant import BALANCE_TOLERANCE, NumericalFailure, energy_balance
-from plant_emulator.turbulence import (
+from plant_emulator.winds.turbulence import (
     _HIGH_ALT_SIGMA_FT_S,
     DRYDEN_SCALE_RANGE,
     DRYDEN_TS_RANGE_S,
@@ -33,8 +33,8 @@ from plant_emulator.turbulence import (
     KAIMAL_TI_RANGE,
     KAIMAL_Z_RANGE_M,
 )
-from plant_emulator.wind import FILE_MAX_FALL_M_S2, SINE_OMEGA_MAX_RAD_S
-from plant_emulator.wind_checks import WIND_MAX_M_S
+from plant_emulator.winds.wind import FILE_MAX_FALL_M_S2, SINE_OMEGA_MAX_RAD_S
+from plant_emulator.winds.wind_checks import WIND_MAX_M_S
 from tests.conftest import constant_current_policy
 
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")  # issue 14, item 6

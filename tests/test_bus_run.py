@@ -20,7 +20,7 @@ from bench.orchestration.spec import BenchSpec, Fault
 from controller.policies import THETA_S0
 from dbc.bus import resolve_bus
 from dbc.database import H_PARAM_REJECTED
-from learner.simulator import Scenario
+from learner.sim.simulator import Scenario
 from tests.actor_files import random_actor
 
 ENERGY_KEYS = ("energy_star_J", "energy_aero_J", "energy_elec_J", "energy_error_J", "ke_end_J",
@@ -264,7 +264,7 @@ def test_a_recorder_that_fell_behind_records_every_frame_before_it_closes(bus, t
     close(), within the recorder's drain limit), and the report says how far behind it fell."""
     import time
 
-    from bench.orchestration.recorder_node import make_recorder_node
+    from bench.recorder.recorder_node import make_recorder_node
     from dbc import mcap_reader
     from dbc.codec import Encoder
 
@@ -320,10 +320,10 @@ def test_the_process_supervisor_and_the_cli_load_no_plant_or_controller_code():
     plant or controller modules: under qemu TCG each of those costs the guest tens of seconds
     (bench/orchestration/__init__.py)."""
     code = ("import sys; import bench.cli, bench.commands.run, bench.orchestration.result, "
-            "bench.orchestration.processes, bench.orchestration.recorder_node; "
+            "bench.orchestration.processes, bench.recorder.recorder_node; "
             "bench.cli.build_parser(); "
             "heavy = ('numba', 'scipy', 'filterpy', 'learner', 'plant_emulator.plant', "
-            "'plant_emulator.wind', 'controller'); "
+            "'plant_emulator.winds.wind', 'controller'); "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in heavy "
             "or m in heavy))")
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,

@@ -28,7 +28,7 @@ import gymnasium  # noqa: E402
 import torch  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from controller.actor import (
+from controller.ddpg.actor import (
     OBS_OFFSET,
     OBS_SCALE,
     SHIPPED_ACTOR,
@@ -36,13 +36,13 @@ from controller.actor import (
     layers_policy,
     load_actor,
 )
-from controller.actor_kernel import actor_output, guard_gain
+from controller.ddpg.actor_kernel import actor_output, guard_gain
 from controller.kernels import policy_step
 from controller.policies import kw2_policy
-from learner.ddpg import DdpgConfig, actor_layers, make_model, train_ddpg
-from learner.evaluate import Case, run_case
-from learner.gym_env import ENV_ID, VAWTEnv
-from learner.simulator import Scenario
+from learner.ddpg.ddpg import DdpgConfig, actor_layers, make_model, train_ddpg
+from learner.ddpg.gym_env import ENV_ID, VAWTEnv
+from learner.sim.evaluate import Case, run_case
+from learner.sim.simulator import Scenario
 from plant_emulator.params import PlantParams
 from tests.actor_files import random_actor
 
@@ -283,7 +283,7 @@ def test_the_shipped_actor_beats_mppt1_on_every_dryden_seed():
 def test_a_validation_run_the_simulator_refuses_scores_zero(monkeypatch):
     """A checkpoint whose validation run fails the energy-balance check (a campaign ended on
     one at episode 230) loses the selection instead of ending the training."""
-    from learner import ddpg
+    from learner.ddpg import ddpg
     from plant_emulator.plant import NumericalFailure
 
     class Failing(ddpg.Scenario):

@@ -1,4 +1,4 @@
-"""learner/engine.py: the same jobs on the local pool and on Ray give bit-identical results;
+"""learner/engine/engine.py: the same jobs on the local pool and on Ray give bit-identical results;
 the embedded Ray listens on loopback only and its workers load the numba kernels from the
 on-disk cache (docs/fleet.md)."""
 
@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from controller.policies import THETA_S0
-from learner.engine import LocalPool
-from learner.evaluate import Case, evaluate
-from learner.parallel import run_chains
-from learner.reward import RewardSettings, RolloutTarget
-from learner.simulator import Scenario, rollout_kernel
+from learner.engine.engine import LocalPool
+from learner.mh.parallel import run_chains
+from learner.sim.evaluate import Case, evaluate
+from learner.sim.reward import RewardSettings, RolloutTarget
+from learner.sim.simulator import Scenario, rollout_kernel
 
 MAKE = partial(RolloutTarget, ["step:8"], 10.0, None, RewardSettings("energy"))
 CASES = [Case(f"dryden:seed={s}", 10.0, c, 1) for s in (1, 2) for c in ("kw2", "rlmcmc")]
@@ -71,14 +71,14 @@ def test_embedded_ray_listens_on_loopback_only(picklable_here):
 
 def test_the_command_line_loads_no_ray():
     code = ("import sys, bench.cli; bench.cli.build_parser(); "
-            "print('ray' in sys.modules, 'learner.engine_ray' in sys.modules)")
+            "print('ray' in sys.modules, 'learner.engine.engine_ray' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
 
 
 def test_reproduce_gives_the_same_results_on_ray(tmp_path, ray_engine):
-    from learner.engine import using
-    from learner.report import reproduce
+    from learner.campaigns.report import reproduce
+    from learner.engine.engine import using
 
     kw = dict(theta_dir=None, progress=False, oracle="none", duration_s=20.0, seeds=[1],
               held=["dryden:seed=11"], onset_s=20.0)

@@ -8,7 +8,7 @@ from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
 
 from controller.estimator import E_DU, E_DW, E_U, EstimatorSettings, StateEstimator, transition
-from learner.simulator import Scenario
+from learner.sim.simulator import Scenario
 from plant_emulator.params import PlantParams
 
 

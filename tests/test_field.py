@@ -1,4 +1,4 @@
-"""`bench field` (docs/cli.md "bench field", bench/field.py): one short seeded campaign on the
+"""`bench field` (docs/cli.md "bench field", bench/field/field.py): one short seeded campaign on the
 virtual bus, 2 rounds of 15 simulated seconds on a rotor aged to tsr_scale 1.15, relearning with
 the smallest budget (50 iterations, one chain, 10 s windows) and a 20 s held-out wind, with a key:
 its report files, its held-out numbers against the offline simulator, the pushes by version, the
@@ -19,10 +19,10 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
-from bench.field_report import FILES
+from bench.field.field_report import FILES
 from controller.thetas import load_theta, shipped_theta_path
 from dbc.mcap_reader import read_decoded
-from learner.simulator import Scenario
+from learner.sim.simulator import Scenario
 from plant_emulator.params import PlantParams
 from tests.test_live import Client, free_port
 

@@ -1,4 +1,4 @@
-"""bench fleet make and bench fleet relearn (bench/fleet_make.py, bench/fleet.py): a small aged
+"""bench fleet make and bench fleet relearn (bench/fleet/fleet_make.py, bench/fleet/fleet.py): a small aged
 fleet from the bus, relearned turbine by turbine on both engines with the same thetas, the theta
 `bench relearn` gives, an unusable turbine reported and skipped, bad input one line, exit 2."""
 
@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main as bench_main
-from bench.fleet_make import AGING_RANGES, draw_turbines
+from bench.fleet.fleet_make import AGING_RANGES, draw_turbines
 from controller.thetas import load_theta, shipped_theta_path
 
 RELEARN = ["--iterations", "50", "--window", "12", "--heldout-duration", "20", "--no-progress"]

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from bench import guest
 from bench.cli import main
-from bench.guest_image import module_load_order
+from bench.guest import guest
+from bench.guest.guest_image import module_load_order
 
 REPO = guest.REPO
 

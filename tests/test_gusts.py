@@ -1,4 +1,4 @@
-"""`bench gusts` (learner/gusts.py) in a short seeded version: every wind class, every
+"""`bench gusts` (learner/campaigns/gusts.py) in a short seeded version: every wind class, every
 controller and the report files (the full campaign's figures are in docs/learning.md, "The
 causal MPC")."""
 
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from learner.gusts import CONTROLLERS, gusts, wind_classes
-from learner.simulator import Scenario
+from learner.campaigns.gusts import CONTROLLERS, gusts, wind_classes
+from learner.sim.simulator import Scenario
 from plant_emulator.params import PlantParams
 
 

@@ -1,6 +1,6 @@
-"""The digital twin (learner/identify.py): the knobs of an aged rotor identified from its log.
+"""The digital twin (learner/twin/identify.py): the knobs of an aged rotor identified from its log.
 
-Logs: offline runs of rlmcmc on a training wind (learner.logsignals.run_from_scenario: the readings
+Logs: offline runs of rlmcmc on a training wind (learner.logs.logsignals.run_from_scenario: the readings
 the plant node puts on the bus, the same kernel and noise draws), 300 s each of an aged rotor on a
 Dryden and on a gusty Kaimal wind and of the nominal rotor; a short lockstep run on the virtual bus
 checks that a real log reads the same.
@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 
 from dbc.errors import SpecError
-from learner.fit_data import fit_data, fit_ticks
-from learner.fit_figure import fit_figure
-from learner.identify import ACCURACY_KNOBS, identify
-from learner.logsignals import run_from_scenario, window_signals
-from learner.logwindows import cut_windows
-from learner.simulator import Scenario
-from learner.twin import KNOBS, Twin
+from learner.logs.logsignals import run_from_scenario, window_signals
+from learner.logs.logwindows import cut_windows
+from learner.sim.simulator import Scenario
+from learner.twin.fit_data import fit_data, fit_ticks
+from learner.twin.fit_figure import fit_figure
+from learner.twin.identify import ACCURACY_KNOBS, identify
+from learner.twin.twin import KNOBS, Twin
 from plant_emulator.params import PlantParams
 
 AGED = "inertia=1.3,cp_amp=0.9,tsr_scale=1.15,friction=2"
@@ -193,7 +193,7 @@ def test_a_bus_log_reads_as_the_offline_run(tmp_path):
     from bench.orchestration.runner import run_bench
     from bench.orchestration.spec import BenchSpec
     from dbc.bus import resolve_bus
-    from learner.logwindows import group_logs, read_run
+    from learner.logs.logwindows import group_logs, read_run
 
     knobs, wind, duration = "inertia=1.3,tsr_scale=0.8", "dryden:seed=1006", 10.0
     path = tmp_path / "bus.mcap"
@@ -247,9 +247,9 @@ def test_rotor_kernel_follows_the_plant_and_its_sensitivities_are_exact():
 
 
 def test_wind_perturber_without_extra_noise_gives_the_windows_wind(aged):
-    """SIMEX's perturbed winds go through the windows' own filter (learner.logwindows.wind_gain
+    """SIMEX's perturbed winds go through the windows' own filter (learner.logs.logwindows.wind_gain
     then apply_gain, which is denoise_wind): with no extra noise they are the windows' winds."""
-    from learner.windnoise import WindPerturber
+    from learner.twin.windnoise import WindPerturber
 
     run, _ = aged
     windows = cut_windows(run, 0, 60.0).windows[:3]

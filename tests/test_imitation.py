@@ -1,4 +1,4 @@
-"""Training stage S4's start (learner/imitation.py): the causal MPC's feedback law, its fit by
+"""Training stage S4's start (learner/mh/imitation.py): the causal MPC's feedback law, its fit by
 the rich RBF, and `bench train --stage 4` in a short seeded version (the full stage's figures are
 in docs/learning.md, "Capturing the gusts: stage S4")."""
 
@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from controller.mpc import MpcSettings
+from controller.planning.mpc import MpcSettings
 from controller.policies import rbf_policy
 from controller.thetas import load_theta, shipped_theta_path
-from learner.gusts import wind_classes
-from learner.imitation import ACTIVE, imitation_theta, mpc_law
-from learner.simulator import Scenario
-from learner.train import theta_s0
+from learner.campaigns.gusts import wind_classes
+from learner.mh.imitation import ACTIVE, imitation_theta, mpc_law
+from learner.mh.train import theta_s0
+from learner.sim.simulator import Scenario
 from plant_emulator.params import PlantParams
 
 WINDS = ["kaimal:mean=6,ti=0.3,seed=1041", "kaimal:mean=8,ti=0.25,seed=1043"]

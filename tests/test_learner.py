@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from learner.mh import log_prior, run_chain
-from learner.parallel import run_chains
+from learner.mh.mh import log_prior, run_chain
+from learner.mh.parallel import run_chains
 
 
 def _gauss_logpdf(mean, cov):
@@ -123,7 +123,7 @@ def test_pseudo_marginal_keeps_the_current_estimate():
 
 
 def _short_target():
-    from learner.reward import RolloutTarget
+    from learner.sim.reward import RolloutTarget
 
     return RolloutTarget(["step:8"], 30.0)
 
@@ -156,7 +156,7 @@ def test_rollouts_draw_fresh_sensor_noise():
 @pytest.mark.parametrize("reward", ["paper", "energy"])
 def test_training_improves_log_j_over_theta_s0(reward):
     from controller.policies import THETA_S0
-    from learner.reward import RewardSettings, RolloutTarget
+    from learner.sim.reward import RewardSettings, RolloutTarget
 
     target = RolloutTarget(["step:8"], 20.0, settings=RewardSettings(reward))
     chain = run_chain(target, THETA_S0, 100, np.random.default_rng(5))
@@ -223,7 +223,7 @@ def test_bench_train_rejects_bad_input(tmp_path, capsys):
 
 def test_stage3_refuses_evaluation_seeds():
     from dbc.errors import SpecError
-    from learner.train import check_training_winds
+    from learner.mh.train import check_training_winds
 
     check_training_winds(["dryden:seed=1000", "kaimal:mean=8,ti=0.25,seed=1234", "step:8"])
     with pytest.raises(SpecError):
@@ -232,7 +232,7 @@ def test_stage3_refuses_evaluation_seeds():
 
 def test_a_proposal_the_policy_refuses_has_zero_likelihood_not_an_error():
     from controller.policies import THETA_S0
-    from learner.reward import RewardSettings, RolloutTarget
+    from learner.sim.reward import RewardSettings, RolloutTarget
 
     target = RolloutTarget(["step:10"], 5.0, settings=RewardSettings("energy"))
     rng = np.random.default_rng(1)

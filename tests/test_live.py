@@ -24,8 +24,8 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from bench.cli import main
-from bench.live import LiveServer, live_view
-from bench.live_address import DEFAULT_ADDRESS, check_address
+from bench.live.live import LiveServer, live_view
+from bench.live.live_address import DEFAULT_ADDRESS, check_address
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from dbc.bus import resolve_bus

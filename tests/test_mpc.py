@@ -1,4 +1,4 @@
-"""The mpc controller (controller/mpc.py, controller/mpc_kernel.py): causal, the oracle's own DP
+"""The mpc controller (controller/planning/mpc.py, controller/planning/mpc_kernel.py): causal, the oracle's own DP
 kernel, the same energies on the bus as offline, and one-line bad input.
 
 The campaign figures (E_elec / kw2 per wind class, cost per control period) are
@@ -15,12 +15,12 @@ import pytest
 from bench.cli import main
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
-from controller.mpc import MpcSettings, mpc_policy, parse_mpc
-from controller.mpc_kernel import plan
-from controller.oracle import solve_oracle
+from controller.planning.mpc import MpcSettings, mpc_policy, parse_mpc
+from controller.planning.mpc_kernel import plan
+from controller.planning.oracle import solve_oracle
 from dbc.bus import resolve_bus
 from dbc.errors import SpecError
-from learner.simulator import Scenario
+from learner.sim.simulator import Scenario
 from plant_emulator.params import PlantParams
 
 GUSTY = "kaimal:mean=7,ti=0.35,seed=1001"
@@ -46,7 +46,7 @@ def test_command_at_tick_k_ignores_the_wind_after_tick_k():
 
 def test_the_plan_is_the_oracles_table_on_the_forecast_wind():
     """One stage per control period on a constant forecast: the first row of the MPC's plan is
-    the oracle's first row on that constant wind, node for node (one kernel, controller/dp.py)."""
+    the oracle's first row on that constant wind, node for node (one kernel, controller/planning/dp.py)."""
     plant = PlantParams()
     s = MpcSettings(horizon=0.5, stage=1, replan=1)
     pol = mpc_policy(s, plant)

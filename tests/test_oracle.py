@@ -1,4 +1,4 @@
-"""The oracle (controller/oracle.py): grid convergence, the DP's value against the closed loop
+"""The oracle (controller/planning/oracle.py): grid convergence, the DP's value against the closed loop
 that follows its table, kw2 against the oracle, and a steady state whose optimum is known.
 
 Measured when written (noise off, 150 s, default grids 0.1 rad/s x 0.25 A, one Heun step/tick):
@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from controller.kernels import KIND_TABLE, TAB_T0
-from controller.oracle import DEFAULT_D_CURRENT, DEFAULT_D_OMEGA, solve_oracle
-from learner.simulator import Scenario
+from controller.planning.oracle import DEFAULT_D_CURRENT, DEFAULT_D_OMEGA, solve_oracle
+from learner.sim.simulator import Scenario
 from plant_emulator.kernels import aero_torque, load_voltage
 from plant_emulator.params import LAMBDA_STAR, PlantParams
 

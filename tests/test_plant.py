@@ -10,7 +10,7 @@ import pytest
 
 from controller.policies import rbf_policy
 from controller.runtime import ControllerRuntime
-from learner.simulator import Scenario
+from learner.sim.simulator import Scenario
 from plant_emulator.kernels import cp, load_voltage, short_circuit_current
 from plant_emulator.params import CP_STAR, LAMBDA_STAR, PlantParams, kw2_gain
 from plant_emulator.plant import Plant

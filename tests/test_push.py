@@ -40,7 +40,7 @@ from dbc.errors import SpecError
 from dbc.mcap_reader import read_decoded, read_raw, to_can_message
 from dbc.node import Node
 from dbc.paramblock import BLOCK_REJECT_REASONS, ParamAssembler, param_block_frames
-from learner.simulator import Scenario
+from learner.sim.simulator import Scenario
 
 PUSHED = [20.0] * 6 + [-3.0] * 6  # drives I_L_ref to 0: visibly different energies
 PARAM_IDS = [database().get_message_by_name(n).frame_id for n in PARAM_MESSAGES]

@@ -1,4 +1,4 @@
-"""MCAP recorder and reader (bench/recorder.py, dbc/mcap_reader.py) against docs/bus.md, Logs.
+"""MCAP recorder and reader (bench/recorder/recorder.py, dbc/mcap_reader.py) against docs/bus.md, Logs.
 
 Frames travel over python-can's `virtual` bus (one sender Bus, one recorder Bus with a Notifier);
 the files are checked with mcap's own reader, decoded channels against cantools run independently.
@@ -28,8 +28,8 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
-from bench.recorder import McapRecorder, RecorderListener
-from bench.recorder_process import record_bus
+from bench.recorder.recorder import McapRecorder, RecorderListener
+from bench.recorder.recorder_process import record_bus
 from dbc import mcap_reader
 from dbc.mcap_format import (
     TOPIC_RAW,
@@ -442,7 +442,7 @@ KILL_SCRIPT = """
 import sys, time
 sys.path.insert(0, {root!r})
 import can, cantools
-from bench.recorder import McapRecorder, RecorderListener
+from bench.recorder.recorder import McapRecorder, RecorderListener
 db = cantools.database.load_file({dbc!r})
 status = db.get_message_by_name("PlantStatus")
 tx = can.Bus(interface="virtual", channel="kill")

@@ -20,9 +20,9 @@ from bench.cli import main
 from controller.policies import THETA_S0
 from controller.thetas import load_theta, shipped_theta_path
 from dbc.database import MODE_PROTECTION, THETA_SIZES
-from learner.diagnostics import param_names
-from learner.logwindows import _full_ticks, cut_windows, denoise_wind, group_logs, read_run
-from learner.simulator import Scenario
+from learner.logs.logwindows import _full_ticks, cut_windows, denoise_wind, group_logs, read_run
+from learner.mh.diagnostics import param_names
+from learner.sim.simulator import Scenario
 from plant_emulator.params import PlantParams
 
 WIND = "dryden:seed=1000"
@@ -116,7 +116,7 @@ def test_ticks_unwrap_past_16_bits_even_when_status_frames_are_lost():
 
 
 def test_rotated_and_cut_logs_give_the_same_windows(log, tmp_path):
-    from bench.recorder import McapRecorder
+    from bench.recorder.recorder import McapRecorder
     from dbc.database import database
     from dbc.mcap_reader import read_metadata, read_raw, to_can_message
 
@@ -186,7 +186,7 @@ def test_relearn_on_ray_gives_the_local_theta(log, tmp_path, ray_engine):
 
 
 def test_guard_keeps_the_input_theta_when_the_candidate_is_worse(log, tmp_path, monkeypatch):
-    import learner.relearn as rl
+    import learner.relearn.relearn as rl
 
     monkeypatch.setattr(rl, "select_chain", lambda target, chains: (0, THETA_S0.copy(), [0.0]))
     doc = relearn("--log", str(log), "--theta", "rlmcmc", "--out", str(tmp_path / "g.json"),
@@ -198,7 +198,7 @@ def test_guard_keeps_the_input_theta_when_the_candidate_is_worse(log, tmp_path, 
 
 @pytest.fixture(scope="module")
 def bad_logs(tmp_path_factory, log) -> dict[str, Path]:
-    from bench.recorder import McapRecorder
+    from bench.recorder.recorder import McapRecorder
     from dbc.database import database
     from dbc.mcap_reader import read_raw, to_can_message
 

@@ -6,11 +6,11 @@ import json
 
 import pytest
 
-from controller.actor import SHIPPED_ACTOR
+from controller.ddpg.actor import SHIPPED_ACTOR
 
 
 def test_reproduce_small_protocol_writes_report(tmp_path):
-    from learner.report import reproduce
+    from learner.campaigns.report import reproduce
 
     gusts = tmp_path / "gusts"
     gusts.mkdir()
@@ -59,8 +59,8 @@ def test_reproduce_bad_input_is_one_line_exit_2(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_reproduce_oracle_on_a_short_step(tmp_path):
-    pytest.importorskip("controller.oracle")
-    from learner.report import reproduce
+    pytest.importorskip("controller.planning.oracle")
+    from learner.campaigns.report import reproduce
 
     r = reproduce(tmp_path, progress=False, oracle="all", duration_s=20.0, seeds=[1],
                   held=["dryden:seed=11"], onset_s=20.0)

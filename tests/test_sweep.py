@@ -1,4 +1,4 @@
-"""bench sweep (learner/sweep.py): one row per rollout with `bench simulate --json`'s metrics, the
+"""bench sweep (learner/campaigns/sweep.py): one row per rollout with `bench simulate --json`'s metrics, the
 same table on the local pool and on Ray, resumable without a row lost or doubled, a killed Ray
 worker retried; bad input is one line and exit status 2 (an unreachable Ray address at once)."""
 
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from bench.soak_resources import parent_pid
-from learner.sweep import METRICS
+from bench.soak.soak_resources import parent_pid
+from learner.campaigns.sweep import METRICS
 
 GRID = """controllers = ["kw2", "rlmcmc"]
 winds = ["dryden:seed=1", "kaimal:mean=8,ti=0.25,seed=2"]
@@ -137,7 +137,7 @@ def test_bad_grid_is_one_line(tmp_path, cli, grid_text, needle):
 
 @pytest.mark.extra("fleet")
 def test_unreachable_ray_address_fails_at_once(grid, tmp_path, cli):
-    from learner.engine_ray import PROBE_S
+    from learner.engine.engine_ray import PROBE_S
 
     t0 = time.monotonic()
     status, out, err = cli("sweep", "--grid", str(grid), "--out", str(tmp_path / "out"),

@@ -19,12 +19,12 @@ import pytest
 from bench.cli import main
 from controller.specs import parse_controller
 from controller.twin import TWIN_FORMAT, TWIN_KNOBS, TWIN_VERSION
-from learner import relearn as relearn_module
-from learner.logwindows import cut_windows, group_logs, read_run
-from learner.relearn import GUARD_SEEDS, _duration
-from learner.reward import RewardSettings, RolloutTarget
-from learner.simulator import Scenario
-from learner.twin import Twin
+from learner.logs.logwindows import cut_windows, group_logs, read_run
+from learner.relearn import relearn as relearn_module
+from learner.relearn.relearn import GUARD_SEEDS, _duration
+from learner.sim.reward import RewardSettings, RolloutTarget
+from learner.sim.simulator import Scenario
+from learner.twin.twin import Twin
 from plant_emulator.params import PlantParams
 
 WIND = "dryden:seed=1000"
@@ -197,7 +197,7 @@ def test_kw2_twin_spec_refuses_a_bad_file_in_one_line(tmp_path, capsys):
 
 
 def test_bulk_read_of_a_complete_log_equals_the_message_by_message_read(aged_log, monkeypatch):
-    from learner import logwindows
+    from learner.logs import logwindows
 
     files = group_logs([aged_log])[0]
     fast = read_run(files)

@@ -1,4 +1,4 @@
-"""Wind profiles (plant_emulator/wind.py against docs/wind.md)."""
+"""Wind profiles (plant_emulator/winds/wind.py against docs/wind.md)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import pytest
 from scipy.signal import welch
 
 from dbc.errors import SpecError
-from plant_emulator.turbulence import FT_M
-from plant_emulator.wind import parse_wind
+from plant_emulator.winds.turbulence import FT_M
+from plant_emulator.winds.wind import parse_wind
 
 SPECS = ["step:10", "sine:10,2,0.2", "dryden:seed=3", "kaimal:mean=8,ti=0.25,seed=1"]
 

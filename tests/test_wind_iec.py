@@ -1,4 +1,4 @@
-"""The IEC wind conditions and the ramp (plant_emulator/iec_wind.py, plant_emulator/wind.py)
+"""The IEC wind conditions and the ramp (plant_emulator/winds/iec_wind.py, plant_emulator/winds/wind.py)
 against their formulas in docs/wind.md, their bad input, and the start from standstill."""
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from dbc.errors import SpecError
-from learner.simulator import Scenario
+from learner.sim.simulator import Scenario
 from plant_emulator.params import PlantParams
-from plant_emulator.wind import parse_wind
+from plant_emulator.winds.wind import parse_wind
 
 DT_S = 1e-3
 D_M = 2 * PlantParams().r_r_m          # the rotor diameter, 1 m

@@ -1,6 +1,6 @@
 """--engine, --ray-address and --workers, shared by the verbs that run independent jobs
 (`bench sweep`, `bench fleet`, `bench reproduce`, `bench train`, `bench relearn`;
-learner/engine.py, docs/fleet.md)."""
+learner/engine/engine.py, docs/fleet.md)."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def engine_from_args(args: argparse.Namespace, workers: int | None = None) -> It
     import os
 
     from dbc.errors import SpecError
-    from learner.engine import LocalPool
+    from learner.engine.engine import LocalPool
 
     workers = getattr(args, "workers", None) or workers
     if args.engine == "local":
@@ -46,7 +46,7 @@ def engine_from_args(args: argparse.Namespace, workers: int | None = None) -> It
         raise SpecError("--workers sets the CPUs of an embedded Ray; a cluster "
                         f"({address}) has its own")
     with needs_extra("fleet", "--engine ray"):
-        from learner.engine_ray import RayEngine
+        from learner.engine.engine_ray import RayEngine
     engine = RayEngine(address, workers)
     try:
         engine.start()

@@ -14,7 +14,7 @@ import argparse
 
 from bench.commands.common import Output, positive_int, positive_number, seed_number, writing
 from bench.commands.push import add_key_file_arg
-from bench.live_address import add_live_args, listen_address
+from bench.live.live_address import add_live_args, listen_address
 
 positive_minutes = positive_number("simulated minutes")
 positive_seconds = positive_number("s")
@@ -83,8 +83,8 @@ def _command(args: argparse.Namespace) -> str:
 
 
 def _outputs(rounds: int) -> tuple[str, ...]:
-    """Every file and folder bench field writes into DIR (bench/field.py FieldConfig)."""
-    from bench.field_report import FILES
+    """Every file and folder bench field writes into DIR (bench/field/field.py FieldConfig)."""
+    from bench.field.field_report import FILES
 
     per_round = [name for k in range(1, rounds + 1)
                  for name in (f"round-{k}.mcap", f"theta-{k}.json", f"theta-{k}.twin.json",
@@ -99,8 +99,8 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from bench.commands.common import spec_files
-    from bench.field import FieldConfig, check_field, run_field
-    from bench.field_report import energy_table, round_line, twin_table, write_report
+    from bench.field.field import FieldConfig, check_field, run_field
+    from bench.field.field_report import energy_table, round_line, twin_table, write_report
     from controller.thetas import shipped_theta_path
 
     live = (None if args.live is None  # a bad address or a port in use: one line, exit 2
@@ -130,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
             sys.stderr.write("bench field: no key (--key-file or $BENCH_PARAM_KEY_FILE): the "
                              "pushes go unauthenticated, taken on CRC alone\n")
         if live is not None:  # one server and listener node for every round (docs/live.md)
-            from bench.live import announced_live_view
+            from bench.live.live import announced_live_view
         with nullcontext() if live is None else announced_live_view(plan.bus, live,
                                                                      "field") as viewer:
             report = run_field(cfg, plan, on_round)

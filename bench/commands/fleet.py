@@ -5,10 +5,10 @@
                         [--iterations N] [--chains K] [--seed N] [...] [engine options]
     bench fleet perf --out DIR [--winds W] [--duration S] [--repeats N] [--json]
 
-make: N simulated aged turbines, each a bus run with its MCAP log (bench/fleet_make.py).
+make: N simulated aged turbines, each a bus run with its MCAP log (bench/fleet/fleet_make.py).
 relearn: each turbine's twin identified and its theta relearned from its logs as `bench relearn`
 does, scored on held-out winds, a fleet report and theta files for `bench push`
-(bench/fleet.py). perf: the engines' measured costs (bench/fleet_perf.py).
+(bench/fleet/fleet.py). perf: the engines' measured costs (bench/fleet/fleet_perf.py).
 Engine options: --engine local|ray, --ray-address HOST:PORT, --workers N.
 """
 
@@ -91,7 +91,7 @@ def run_make(args: argparse.Namespace) -> int:
     import shlex
     from pathlib import Path
 
-    from bench.fleet_make import draw_turbines, make_fleet
+    from bench.fleet.fleet_make import draw_turbines, make_fleet
 
     turbines = draw_turbines(args.turbines, args.seed)
     out = Path(args.out)
@@ -122,13 +122,13 @@ def run_relearn(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from bench.field_heldout import check_heldout_s
-    from bench.fleet import HELDOUT_WINDS, FleetConfig, relearn_fleet, turbine_folders
-    from bench.fleet_report import judged_on, percent, write_report
-    from learner.engine import LocalPool
-    from learner.relearn import load_input_theta
-    from learner.train import check_mh_settings
-    from plant_emulator.wind import parse_wind
+    from bench.field.field_heldout import check_heldout_s
+    from bench.fleet.fleet import HELDOUT_WINDS, FleetConfig, relearn_fleet, turbine_folders
+    from bench.fleet.fleet_report import judged_on, percent, write_report
+    from learner.engine.engine import LocalPool
+    from learner.mh.train import check_mh_settings
+    from learner.relearn.relearn import load_input_theta
+    from plant_emulator.winds.wind import parse_wind
 
     check_mh_settings(args.iterations, args.chains, None)
     check_heldout_s(args.heldout_duration, "--heldout-duration")
@@ -185,7 +185,7 @@ def run_perf(args: argparse.Namespace) -> int:
     out = Path(args.out)
     with writing([Output("--out", out, "dir", writes=("perf.json",))]):
         with needs_extra("fleet", "bench fleet perf"):
-            from bench.fleet_perf import measure
+            from bench.fleet.fleet_perf import measure
         r = measure(out, args.winds, args.duration, args.repeats)
     if args.json:
         sys.stdout.write(json.dumps(r) + "\n")

@@ -1,5 +1,5 @@
 """`bench gusts`: mpc, rlmcmc and the oracle against kw2 per wind class, as report.md,
-report.json and gusts.png (learner/gusts.py; docs/learning.md, "The causal MPC").
+report.json and gusts.png (learner/campaigns/gusts.py; docs/learning.md, "The causal MPC").
 
     bench gusts [--out DIR] [--duration S] [--per-mean N] [--mpc SPEC] [--processes N]
                 [--no-progress]
@@ -42,7 +42,7 @@ def run(args) -> int:
 
     from controller.specs import parse_controller
     from dbc.errors import SpecError
-    from learner.gusts import gusts
+    from learner.campaigns.gusts import gusts
 
     if not args.mpc.startswith("mpc"):
         raise SpecError(f"--mpc '{args.mpc}': expected an mpc spec (mpc or mpc:KEY=V,...)")

@@ -18,7 +18,7 @@ import argparse
 from bench.commands.common import Output, positive_int, positive_seconds, seed_number, writing
 from bench.commands.engines import add_engine_args, engine_from_args
 
-REPORT_FILES = ("report.json", "chains.npz", "trace.png", "windows.png")  # learner/relearn.py
+REPORT_FILES = ("report.json", "chains.npz", "trace.png", "windows.png")  # learner/relearn/relearn.py
 REASONS = {"missing_ticks": "missing ticks", "safe_law_ticks": "safe law",
            "protection_ticks": "protection", "fault_latched": "a fault latched"}
 
@@ -113,9 +113,9 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from collections import Counter
 
-    from learner.engine import using
-    from learner.relearn import RelearnConfig, relearn
-    from learner.train import check_mh_settings
+    from learner.engine.engine import using
+    from learner.mh.train import check_mh_settings
+    from learner.relearn.relearn import RelearnConfig, relearn
 
     check_mh_settings(args.iterations, args.chains, args.step, args.q)  # train's rule too
     cfg = RelearnConfig(

@@ -50,8 +50,8 @@ def run(args) -> int:
 
     from controller.thetas import DATA_DIR, load_theta
     from dbc.errors import SpecError
-    from learner.engine import using
-    from learner.report import STAGES, gusts_table, reproduce
+    from learner.campaigns.report import STAGES, gusts_table, reproduce
+    from learner.engine.engine import using
 
     extra = {}
     for item in args.extra:

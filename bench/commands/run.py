@@ -28,7 +28,7 @@ from bench.commands.common import (
     writing,
 )
 from bench.commands.push import add_key_file_arg
-from bench.live_address import add_live_args, listen_address
+from bench.live.live_address import add_live_args, listen_address
 from dbc.protocol import LOCKSTEP_TIMEOUT_S
 
 
@@ -43,7 +43,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="lockstep: simulated time advances per answered tick (default); "
                              "realtime: the plant runs against the wall clock")
     parser.add_argument("--log", metavar="FILE.mcap",
-                        help="record the bus to FILE.mcap (bench/recorder.py)")
+                        help="record the bus to FILE.mcap (bench/recorder/recorder.py)")
     parser.add_argument("--nodes", choices=("auto", "threads", "processes"), default="auto",
                         help="auto: threads on 'virtual', separate processes otherwise")
     parser.add_argument("--lockstep-timeout", type=positive_seconds, default=LOCKSTEP_TIMEOUT_S,
@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
             sys.stderr.write(f"bench run: nodes run as threads of this process on "
                              f"{bus.describe()}\n")
         if live is not None:  # the server and its listener node before any node (docs/live.md)
-            from bench.live import announced_live_view
+            from bench.live.live import announced_live_view
         with nullcontext() if live is None else announced_live_view(bus, live, "run") as viewer:
             result = supervise(supervisor, spec, bus, log=args.log, scenario=scenario)
         if viewer is not None:

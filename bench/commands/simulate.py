@@ -27,7 +27,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from controller.specs import parse_controller
-    from learner.simulator import Scenario
+    from learner.sim.simulator import Scenario
 
     plot = [Output("--plot", args.plot, suffixes=PLOT_SUFFIXES)]
     with writing(plot, spec_files(args.wind, args.controller)):  # before the run, not after

@@ -4,7 +4,7 @@ fds of every node) and for lost or double-applied commands, optionally under inj
 Writes resources.csv, resources.png, summary.json (the --json object) and summary.md into --out;
 prints the figures (or with --json one JSON object on stdout); a progress bar over simulated time
 goes to stderr. The design decisions (defaults, baseline, accounting, fault profiles, what bounds
---hours) are in bench/soak.py.
+--hours) are in bench/soak/soak.py.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import sys
 
 from bench.commands.common import positive_number, positive_seconds, seed_number
 from bench.commands.push import add_key_file_arg
-from bench.live_address import add_live_args, listen_address
+from bench.live.live_address import add_live_args, listen_address
 from dbc.protocol import LOCKSTEP_TIMEOUT_S
 
 
@@ -58,8 +58,8 @@ def run(args: argparse.Namespace) -> int:
 
     from bench.commands.common import Output, interrupt_status, print_metrics, spec_files, writing
     from bench.orchestration.probe import probe_bus
-    from bench.soak import soak, validate
-    from bench.soak_report import OUTPUT_FILES, TABLE_KEYS, write_outputs
+    from bench.soak.soak import soak, validate
+    from bench.soak.soak_report import OUTPUT_FILES, TABLE_KEYS, write_outputs
     from dbc.auth import controller_key_file
     from dbc.bus import resolve_bus
 
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         if bus.notice:
             sys.stderr.write(bus.notice + "\n")
         if live is not None:  # the server and its listener node before any node (docs/live.md)
-            from bench.live import announced_live_view
+            from bench.live.live import announced_live_view
         with nullcontext() if live is None else announced_live_view(bus, live, "soak") as viewer:
             summary = soak(args.hours, bus, wind=args.wind, controller=args.controller,
                            faults=args.faults, seed=args.seed, noise=args.noise, plant=args.plant,

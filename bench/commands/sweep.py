@@ -7,7 +7,7 @@ Every combination of the grid (a TOML file: controllers, winds, seeds, duration_
 [plant] knob = [values]) is one offline rollout, as `bench simulate`; each is one row of
 DIR/table.csv with every metric of `bench simulate --json`. Resumable: a rerun into the same DIR
 runs only the rows the table lacks. DIR/summary.md, summary.json and sweep.png summarise it.
-Decisions: learner/sweep.py; the engines and their costs: docs/fleet.md.
+Decisions: learner/campaigns/sweep.py; the engines and their costs: docs/fleet.md.
 """
 
 from __future__ import annotations
@@ -41,8 +41,8 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from bench.commands.common import spec_files
-    from learner.sweep import check_out, load_grid, sweep
-    from learner.sweep_report import summarise, write_summary
+    from learner.campaigns.sweep import check_out, load_grid, sweep
+    from learner.campaigns.sweep_report import summarise, write_summary
 
     grid = load_grid(args.grid)
     out = Path(args.out)

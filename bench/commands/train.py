@@ -121,7 +121,7 @@ def run_ddpg(args) -> int:
     import shutil
     from pathlib import Path
 
-    from controller.actor import CUT_IN_MAX, SHIPPED_ACTOR
+    from controller.ddpg.actor import CUT_IN_MAX, SHIPPED_ACTOR
     from dbc.errors import SpecError
 
     given = [n for n in RLMCMC_ONLY if getattr(args, n) is not None]
@@ -131,7 +131,7 @@ def run_ddpg(args) -> int:
     if given:
         raise SpecError(f"--{given[0].replace('_', '-')} is an option of --algo rlmcmc, not ddpg")
     with needs_extra("rl", "--algo ddpg"):
-        from learner.ddpg import DdpgConfig, train_ddpg
+        from learner.ddpg.ddpg import DdpgConfig, train_ddpg
 
     out = Path(args.out)
     outputs = [Output("--out", out, "dir", writes=DDPG_FILES)]
@@ -204,9 +204,9 @@ def run_rlmcmc(args) -> int:
     from pathlib import Path
 
     from controller.thetas import DATA_DIR, load_theta
-    from learner.engine import using
-    from learner.train import check_mh_settings
-    from learner.train_stages import IMITATION_FILES, TrainPlan, train_stages
+    from learner.engine.engine import using
+    from learner.mh.train import check_mh_settings
+    from learner.mh.train_stages import IMITATION_FILES, TrainPlan, train_stages
 
     check_mh_settings(args.iterations, args.chains, args.step, args.q)
     out = Path(args.out)
@@ -240,8 +240,8 @@ def run_rlmcmc(args) -> int:
 def check_rollouts(stages: tuple[int, ...], args) -> None:
     """Every stage's training winds (evaluation seeds refused) built for its rollout length,
     one at a time: bad winds and durations fail here, before the output folder exists."""
-    from learner.simulator import Scenario
-    from learner.train import StageConfig, check_training_winds
+    from learner.mh.train import StageConfig, check_training_winds
+    from learner.sim.simulator import Scenario
     from plant_emulator.params import PlantParams
 
     plant = PlantParams.from_knobs(noise=args.noise == "on")

@@ -13,9 +13,9 @@ import argparse
 import os
 import sys
 
-from bench import guest
 from bench.commands.common import after_dashes
-from bench.vcan import GUEST_SUGGESTION, bring_up, run_tests
+from bench.guest import guest
+from bench.guest.vcan import GUEST_SUGGESTION, bring_up, run_tests
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -56,5 +56,5 @@ def up(args: argparse.Namespace) -> int:
 
 
 def test(args: argparse.Namespace) -> int:
-    """`bench vcan test`: pytest's exit status, wherever the tests could run (bench/vcan.py)."""
+    """`bench vcan test`: pytest's exit status, wherever the tests could run (bench/guest/vcan.py)."""
     return run_tests(after_dashes(args.pytest_args))

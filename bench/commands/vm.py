@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench import guest
 from bench.commands.common import after_dashes, positive_seconds
+from bench.guest import guest
 from dbc.errors import SpecError
 
 EXAMPLE = "bench vm -- .venv/bin/python -m pytest -m vcan tests/vcan -q"

@@ -8,7 +8,7 @@ from controller.node import ControllerNode
 from controller.runtime import ControllerRuntime
 from dbc.auth import controller_auth
 from dbc.bus import BusConfig
-from learner.simulator import Scenario
+from learner.sim.simulator import Scenario
 from plant_emulator.node import PlantNode
 from plant_emulator.plant import Plant
 

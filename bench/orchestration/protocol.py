@@ -1,7 +1,7 @@
 """The pipe protocol between the process supervisor (processes.py) and its node processes.
 
 ``python -m bench.orchestration.child --node plant|controller`` and ``python -m
-bench.orchestration.recorder_child --node recorder`` (:data:`CHILD_MODULES`) run one node as an
+bench.recorder.recorder_child --node recorder`` (:data:`CHILD_MODULES`) run one node as an
 OS process, without multiprocessing (so `python -m bench` is never re-executed). The children
 import their modules at once; the parent then writes each one JSON line (spec, bus, log,
 metadata); the child answers ``READY`` once its bus is open, runs until its main() returns or
@@ -25,7 +25,7 @@ from dbc.protocol import ERROR, READY, REPORT, STOP
 
 CHILD_MODULES = {"plant": "bench.orchestration.child",
                  "controller": "bench.orchestration.child",
-                 "recorder": "bench.orchestration.recorder_child"}
+                 "recorder": "bench.recorder.recorder_child"}
 
 
 # ---- parent side -------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ from dbc.protocol import LOCKSTEP_TIMEOUT_S
 from plant_emulator.params import PlantParams
 
 SUPERVISOR_ACTIONS = ("kill_controller", "restart_controller")
-SOAK_PROFILES = ("none", "standard")  # `bench soak --faults`: bench/soak_faults.py's fault plans
+SOAK_PROFILES = ("none", "standard")  # `bench soak --faults`: bench/soak/soak_faults.py's fault plans
 FAULT_ACTIONS = ("kill_controller", "restart_controller", "corrupt_crc", "bad_dlc", "unknown_id",
                  "out_of_range", "replay", "flood", "corrupt_meas", "param_block")
 

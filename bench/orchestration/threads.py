@@ -11,8 +11,8 @@ from collections.abc import Callable
 from bench.orchestration.injector import Injector
 from bench.orchestration.nodes import make_controller_node, make_plant_node, run_scenario
 from bench.orchestration.protocol import failure_report
-from bench.orchestration.recorder_node import make_recorder_node
 from bench.orchestration.spec import SUPERVISOR_ACTIONS, BenchSpec, Fault
+from bench.recorder.recorder_node import make_recorder_node
 from dbc.bus import BusConfig
 
 

@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterable, Iterator
 import can
 import pytest
 
-from bench import guest
+from bench.guest import guest
 from dbc.bus import grow_socket_receive_buffer
 
 TIMINGS = pytest.StashKey[list[str]]()

@@ -7,7 +7,7 @@ Under qemu TCG every node process needs a minute or more to import numpy/scipy/n
 kernels, so one module fixture runs everything and the tests only compare what it collected:
 
 * `bench simulate` on the same wind, noise seed and controller (the offline reference): in the
-  qemu guest of `bench vcan test` it was computed on the host before the boot (bench/vcan.py,
+  qemu guest of `bench vcan test` it was computed on the host before the boot (bench/guest/vcan.py,
   ``$BENCH_VM_OUT/vcan-reference.json``), elsewhere it runs here;
 * on vcan1 (a separate bus) a `bench run` whose controller process (found through
   ``/proc/PID/cmdline``: the child of that `bench run` with ``--node controller``) is killed with
@@ -45,7 +45,7 @@ import can
 import cantools
 import pytest
 
-from bench import guest, vcan
+from bench.guest import guest, vcan
 from dbc.auth import load_key
 from dbc.codec import Encoder
 from dbc.database import (
@@ -132,12 +132,12 @@ def accepts(entries: list[Entry], can_id: int, extended: bool) -> bool:
     return False
 
 
-CHILD_MODULES = {"bench.orchestration.child", "bench.orchestration.recorder_child"}
+CHILD_MODULES = {"bench.orchestration.child", "bench.recorder.recorder_child"}
 
 
 def node_processes(parent: int) -> dict[str, int]:
     """PIDs of the `python -m bench.orchestration.child --node ROLE` children of ``parent`` (the
-    recorder's: bench.orchestration.recorder_child), by role."""
+    recorder's: bench.recorder.recorder_child), by role."""
     found: dict[str, int] = {}
     for entry in os.listdir("/proc"):
         if not entry.isdigit():

@@ -9,10 +9,10 @@ the test process; these runs add a plant process whose imports take minutes unde
 
 Two runs at once, one module fixture (the C node starts in milliseconds):
 
-* on vcan0 a 200-tick run of the test_vcan_bench.py scenario (bench/vcan.py: VCAN_WIND,
+* on vcan0 a 200-tick run of the test_vcan_bench.py scenario (bench/guest/vcan.py: VCAN_WIND,
   VCAN_NOISE_SEED, VCAN_DURATION_S), whose energies must be within 0.1 % of `bench simulate`
   with kw2: the reference `bench vcan test` computed on the host before the boot
-  (bench.vcan.host_reference), or, run elsewhere, `bench simulate` run here;
+  (bench.guest.vcan.host_reference), or, run elsewhere, `bench simulate` run here;
 * on vcan1 the same run whose C node process is killed with SIGKILL once the plant reports
   KILL_TICK: the plant's safe law must take over after 10 silent periods, as with the Python
   node.
@@ -35,8 +35,8 @@ from pathlib import Path
 
 import pytest
 
-from bench import guest, vcan
-from bench.soak_resources import is_c_node, parent_pid
+from bench.guest import guest, vcan
+from bench.soak.soak_resources import is_c_node, parent_pid
 from dbc.protocol import SAFE_AFTER_TICKS
 from tests.vcan.conftest import raw_can_socket
 
@@ -229,7 +229,7 @@ def test_c_node_sigkill_plant_safe_law_takes_over(runs: dict, timing_note) -> No
                 f"{runs['wall_s']['kill']:.0f} s")
 
 
-SOAK_HOURS = 0.02  # 72 simulated seconds: one fault cycle of bench/soak_faults.py
+SOAK_HOURS = 0.02  # 72 simulated seconds: one fault cycle of bench/soak/soak_faults.py
 
 
 @pytest.mark.c_node_bench_run
@@ -237,7 +237,7 @@ def test_c_node_soak_with_standard_faults_recovers_and_is_sampled(tmp_path, timi
     """`bench soak --controller c:kw2 --faults standard` on vcan0 (node processes): the injected
     frames are rejected, the C node is SIGKILLed and restarted and the plant's safe law hands
     back to it, no command is applied twice, the only lost ticks are the flood's (the alive
-    counter it resynchronises, bench/soak.py), the offline reference is the Python kw2, and the
+    counter it resynchronises, bench/soak/soak.py), the offline reference is the Python kw2, and the
     resource sampler follows the C node's processes (both, before and after the restart)."""
     problem = guest.socketcan_problem("vcan0")
     if problem is not None:

@@ -14,7 +14,7 @@ import can
 import pytest
 from echo_peer import REQUEST_EXT, REQUEST_STD, STOP_ID, reply_id
 
-from bench import guest
+from bench.guest import guest
 
 pytestmark = pytest.mark.vcan
 
