@@ -1,5 +1,6 @@
-"""Options shared by several verbs (wind, controller, plant knobs, noise, seed) in one place,
-and the one rule for what a verb writes (:func:`check_outputs`, :func:`writing`)."""
+"""The argparse types of the verbs' options (numbers, seeds; the options themselves are in
+bench/commands/options.py), and the one rule for what a verb writes (:func:`check_outputs`,
+:func:`writing`)."""
 
 from __future__ import annotations
 
@@ -62,25 +63,6 @@ def positive_int(text: str) -> int:
 def after_dashes(argv: list[str]) -> list[str]:
     """An argparse REMAINDER without the ``--`` that separates it from the verb's options."""
     return argv[1:] if argv[:1] == ["--"] else argv
-
-
-def add_scenario_args(parser: argparse.ArgumentParser, duration_default: float | None) -> None:
-    """--wind, --controller, --duration, --plant, --noise, --seed, --json."""
-    parser.add_argument("--wind", required=True, metavar="SPEC",
-                        help="step:10 | sine:10,2,0.2 | dryden:seed=3 | kaimal:mean=8,ti=0.25,seed=1 "
-                             "| file:PATH.csv")
-    parser.add_argument("--controller", required=True, metavar="SPEC",
-                        help="kw2 | mppt1 | mppt2 | oracle | rlmcmc | rbf:PATH.json | ddpg | "
-                             "ddpg:ACTOR.json")
-    parser.add_argument("--duration", type=positive_seconds, default=duration_default,
-                        required=duration_default is None, metavar="S",
-                        help="simulated seconds" + (f" (default {duration_default:g})"
-                                                    if duration_default else ""))
-    parser.add_argument("--plant", default="", metavar="K=V,...",
-                        help="variation knobs: cp_amp, tsr_scale, friction, inertia")
-    parser.add_argument("--noise", choices=("on", "off"), default="on", help="sensor noise")
-    parser.add_argument("--seed", type=seed_number, default=0, help="sensor-noise seed")
-    parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
 
 def plant_from_args(args: argparse.Namespace) -> PlantParams:

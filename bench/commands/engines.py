@@ -1,6 +1,6 @@
-"""--engine, --ray-address and --workers, shared by the verbs that run independent jobs
-(`bench sweep`, `bench fleet`, `bench reproduce`, `bench train`, `bench relearn`;
-learner/engine/engine.py, docs/fleet.md)."""
+"""The engine of --engine, --ray-address and --workers (bench/commands/options.py), for the
+verbs that run independent jobs (`bench sweep`, `bench fleet`, `bench reproduce`, `bench train`,
+`bench relearn`; learner/engine/engine.py, docs/fleet.md)."""
 
 from __future__ import annotations
 
@@ -8,21 +8,7 @@ import argparse
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from bench.commands.common import positive_int
 from bench.commands.extras import needs_extra
-
-
-def add_engine_args(parser: argparse.ArgumentParser, workers: bool = True) -> None:
-    """--engine local|ray, --ray-address HOST:PORT and (``workers``) --workers N."""
-    parser.add_argument("--engine", choices=("local", "ray"), default="local",
-                        help="where the jobs run: local forked processes (default) or Ray")
-    parser.add_argument("--ray-address", metavar="HOST:PORT", default=None,
-                        help="--engine ray: a running Ray cluster's head (default $RAY_ADDRESS, "
-                             "else an embedded Ray on this machine, loopback only)")
-    if workers:
-        parser.add_argument("--workers", type=positive_int, default=None, metavar="N",
-                            help="local: worker processes; ray: the embedded Ray's CPUs "
-                                 "(default: this machine's CPUs)")
 
 
 @contextmanager

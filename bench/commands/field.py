@@ -12,12 +12,18 @@ from __future__ import annotations
 
 import argparse
 
-from bench.commands.common import Output, positive_int, positive_number, seed_number, writing
-from bench.commands.push import add_key_file_arg
-from bench.live.live_address import add_live_args, listen_address
+from bench.commands.common import (
+    Output,
+    positive_int,
+    positive_number,
+    positive_seconds,
+    seed_number,
+    writing,
+)
+from bench.commands.options import add_bus_args, add_key_file_arg, add_live_args, add_relearn_args
+from bench.live.live_address import listen_address
 
 positive_minutes = positive_number("simulated minutes")
-positive_seconds = positive_number("s")
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -44,17 +50,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                    help="noise seed of round 1 (round k: + k - 1), the held-out run's and the "
                         "chains' seed (default 1)")
     add_key_file_arg(parser=p)
-    p.add_argument("--window", type=positive_seconds, default=150.0, metavar="S",
-                   help="relearning window, simulated seconds (default 150)")
-    p.add_argument("--iterations", type=int, default=300,
-                   help="MH iterations per chain per round (default 300)")
-    p.add_argument("--chains", type=int, default=2, help="chains per round (default 2)")
-    p.add_argument("--max-windows", type=positive_int, default=None, metavar="N",
-                   help="relearn on at most N windows, evenly spread (default all)")
+    add_relearn_args(p, per=" per round")
     p.add_argument("--processes", type=positive_int, default=None,
                    help="relearning worker processes (default automatic)")
-    p.add_argument("--interface", metavar="NAME", help="python-can interface (default virtual)")
-    p.add_argument("--channel", metavar="CH", help="python-can channel")
+    add_bus_args(p, "python-can interface (default virtual)")
     p.add_argument("--lockstep-timeout", type=positive_seconds, default=1.0, metavar="S",
                    help="wall seconds the plant waits for a tick's command (default 1)")
     add_live_args(p)

@@ -17,8 +17,9 @@ from __future__ import annotations
 import argparse
 
 from bench.commands.common import Output, positive_int, positive_number, seed_number, writing
-from bench.commands.engines import add_engine_args, engine_from_args
+from bench.commands.engines import engine_from_args
 from bench.commands.extras import needs_extra
+from bench.commands.options import add_engine_args, add_relearn_args
 
 REPORT_FILES = ("report.md", "report.json", "fleet.png")
 
@@ -48,12 +49,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                      help="a held-out wind (repeatable; default dryden:seed=1500)")
     rel.add_argument("--heldout-duration", type=positive_number("s"), default=600.0,
                      metavar="S", help="held-out simulated seconds (600)")
-    rel.add_argument("--window", type=positive_number("s"), default=150.0, metavar="S")
-    rel.add_argument("--iterations", type=int, default=300, help="MH iterations per chain")
-    rel.add_argument("--chains", type=int, default=2, help="chains per turbine")
+    add_relearn_args(rel, per=" per turbine")
     rel.add_argument("--seed", type=seed_number, default=1,
                      help="chain seed (as bench relearn) and held-out noise seed")
-    rel.add_argument("--max-windows", type=positive_int, default=None, metavar="N")
     add_engine_args(rel)
     rel.add_argument("--no-progress", action="store_true")
     rel.add_argument("--json", action="store_true", help="report.json's object on stdout")

@@ -14,15 +14,7 @@ import argparse
 import sys
 
 from bench.commands.common import positive_seconds, print_metrics
-
-KEY_FILE_HELP = ("file holding the parameter block's key, at least 32 random bytes "
-                 "(head -c 32 /dev/urandom > FILE); default $BENCH_PARAM_KEY_FILE")
-
-
-def add_key_file_arg(parser: argparse.ArgumentParser, helptext: str | None = None) -> None:
-    """--key-file, shared by every verb that starts a controller node or pushes to one."""
-    parser.add_argument("--key-file", metavar="KEY", help=helptext or (
-        KEY_FILE_HELP + "; none: the controller accepts parameter blocks on CRC alone"))
+from bench.commands.options import KEY_FILE_HELP, add_bus_args, add_key_file_arg
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -31,9 +23,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--theta", required=True, metavar="FILE.json",
                         help='theta file {"policy", "theta", "version"}; version 1 .. 65535, '
                              "above the one the controller runs")
-    parser.add_argument("--interface", metavar="NAME",
-                        help="python-can interface (socketcan, pcan, kvaser, slcan, ...)")
-    parser.add_argument("--channel", metavar="CH", help="python-can channel (e.g. vcan0)")
+    add_bus_args(parser, "python-can interface (socketcan, pcan, kvaser, slcan, ...)")
     add_key_file_arg(parser, KEY_FILE_HELP + "; none: the block goes unauthenticated")
     parser.add_argument("--version-check", action="store_true",
                         help="wait for CtrlStatus to report the pushed ParamVersion")

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import argparse
 
-from bench.commands.common import Output, positive_int, positive_seconds, seed_number, writing
-from bench.commands.engines import add_engine_args, engine_from_args
+from bench.commands.common import Output, positive_int, seed_number, writing
+from bench.commands.engines import engine_from_args
+from bench.commands.options import add_engine_args, add_relearn_args
 
 REPORT_FILES = ("report.json", "chains.npz", "trace.png", "windows.png")  # learner/relearn/relearn.py
 REASONS = {"missing_ticks": "missing ticks", "safe_law_ticks": "safe law",
@@ -32,10 +33,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--theta", required=True, metavar="IN.json|rlmcmc",
                    help="the running theta: a theta file, or rlmcmc (the shipped one)")
     p.add_argument("--out", required=True, metavar="OUT.json", help="the new theta file")
-    p.add_argument("--window", type=positive_seconds, default=150.0, metavar="S",
-                   help="window length, simulated seconds (default 150)")
-    p.add_argument("--iterations", type=int, default=300, help="MH iterations per chain (300)")
-    p.add_argument("--chains", type=int, default=2, help="parallel chains (default 2)")
+    add_relearn_args(p)
     p.add_argument("--seed", type=seed_number, default=1)
     p.add_argument("--reward", choices=["energy", "paper"], default="energy",
                    help="energy (default, the shipped thetas' reward) or paper")
@@ -55,8 +53,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         "never read from the logs)")
     p.add_argument("--smoothing", choices=["spectral", "wiener", "none"], default="spectral",
                    help="how the anemometer noise is removed from the logged wind")
-    p.add_argument("--max-windows", type=int, default=None, metavar="N",
-                   help="use at most N windows, evenly spread (default all)")
     p.add_argument("--report", default=None, metavar="DIR",
                    help="report directory (default OUT without .json + .report)")
     p.add_argument("--allow-evaluation-winds", action="store_true",

@@ -17,7 +17,8 @@ Ray tasks (docs/fleet.md); the results are the same.
 from __future__ import annotations
 
 from bench.commands.common import Output, positive_int, writing
-from bench.commands.engines import add_engine_args, engine_from_args
+from bench.commands.engines import engine_from_args
+from bench.commands.options import add_engine_args
 
 REPORT_FILES = ("report.md", "results.json", "onset_step10.png", "dryden_seed1.png",
                 "ten_seeds_energy_error.png")

@@ -20,32 +20,34 @@ import sys
 
 from bench.commands.common import (
     Output,
-    add_scenario_args,
     interrupt_status,
     positive_seconds,
     print_metrics,
     spec_files,
     writing,
 )
-from bench.commands.push import add_key_file_arg
-from bench.live.live_address import add_live_args, listen_address
+from bench.commands.options import (
+    add_bus_args,
+    add_key_file_arg,
+    add_live_args,
+    add_nodes_arg,
+    add_scenario_args,
+)
+from bench.live.live_address import listen_address
 from dbc.protocol import LOCKSTEP_TIMEOUT_S
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("run", help="plant, controller and recorder on a CAN bus",
                                    description=__doc__)
-    parser.add_argument("--interface", metavar="NAME",
-                        help="python-can interface (socketcan, virtual, pcan, kvaser, slcan, ...)")
-    parser.add_argument("--channel", metavar="CH", help="python-can channel (e.g. vcan0)")
+    add_bus_args(parser, "python-can interface (socketcan, virtual, pcan, kvaser, slcan, ...)")
     add_scenario_args(parser, duration_default=None)
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                         help="lockstep: simulated time advances per answered tick (default); "
                              "realtime: the plant runs against the wall clock")
     parser.add_argument("--log", metavar="FILE.mcap",
                         help="record the bus to FILE.mcap (bench/recorder/recorder.py)")
-    parser.add_argument("--nodes", choices=("auto", "threads", "processes"), default="auto",
-                        help="auto: threads on 'virtual', separate processes otherwise")
+    add_nodes_arg(parser)
     parser.add_argument("--lockstep-timeout", type=positive_seconds, default=LOCKSTEP_TIMEOUT_S,
                         metavar="S", help="lockstep: wall seconds the plant waits for a tick's "
                         f"command (default {LOCKSTEP_TIMEOUT_S:g}; raise it on slow machines)")

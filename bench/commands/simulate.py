@@ -8,12 +8,12 @@ import sys
 from bench.commands.common import (
     PLOT_SUFFIXES,
     Output,
-    add_scenario_args,
     plant_from_args,
     print_metrics,
     spec_files,
     writing,
 )
+from bench.commands.options import add_scenario_args
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

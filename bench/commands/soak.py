@@ -13,8 +13,8 @@ import argparse
 import sys
 
 from bench.commands.common import positive_number, positive_seconds, seed_number
-from bench.commands.push import add_key_file_arg
-from bench.live.live_address import add_live_args, listen_address
+from bench.commands.options import add_bus_args, add_key_file_arg, add_live_args, add_nodes_arg
+from bench.live.live_address import listen_address
 from dbc.protocol import LOCKSTEP_TIMEOUT_S
 
 
@@ -40,10 +40,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--noise", choices=("on", "off"), default="on", help="sensor noise")
     parser.add_argument("--seed", type=seed_number, default=1,
                         help="sensor-noise seed (default 1)")
-    parser.add_argument("--interface", metavar="NAME", help="python-can interface (as bench run)")
-    parser.add_argument("--channel", metavar="CH", help="python-can channel (e.g. vcan0)")
-    parser.add_argument("--nodes", choices=("auto", "threads", "processes"), default="auto",
-                        help="auto: threads on 'virtual', separate processes otherwise")
+    add_bus_args(parser, "python-can interface (as bench run)")
+    add_nodes_arg(parser)
     parser.add_argument("--lockstep-timeout", type=positive_seconds, default=LOCKSTEP_TIMEOUT_S,
                         metavar="S", help="wall seconds the plant waits for a tick's command "
                                           f"(default {LOCKSTEP_TIMEOUT_S:g})")

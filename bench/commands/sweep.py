@@ -15,7 +15,8 @@ from __future__ import annotations
 import argparse
 
 from bench.commands.common import Output, writing
-from bench.commands.engines import add_engine_args, engine_from_args
+from bench.commands.engines import engine_from_args
+from bench.commands.options import add_engine_args
 
 OUT_FILES = ("table.csv", "grid.json", "summary.md", "summary.json", "sweep.png")
 

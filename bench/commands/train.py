@@ -24,8 +24,9 @@ from bench.commands.common import (
     spec_files,
     writing,
 )
-from bench.commands.engines import add_engine_args, engine_from_args
+from bench.commands.engines import engine_from_args
 from bench.commands.extras import needs_extra
+from bench.commands.options import add_engine_args
 
 STAGE_FILES = ("theta_S{k}.json", "chains_S{k}.npz", "diagnostics_S{k}.json", "trace_S{k}.png")
 STAGES_ALL = (1, 2, 3)  # --stage all: the paper's stages and site adaptation

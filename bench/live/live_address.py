@@ -4,7 +4,6 @@ says otherwise. Light on purpose (no foxglove): the verbs' parsers import it for
 
 from __future__ import annotations
 
-import argparse
 import ipaddress
 import re
 import socket
@@ -75,15 +74,3 @@ def listen_address(text: str, allow_remote: bool, verb: str) -> tuple[str, int]:
 def url(host: str, port: int) -> str:
     """The WebSocket URL a Foxglove client opens."""
     return f"ws://[{host}]:{port}" if ":" in host else f"ws://{host}:{port}"
-
-
-def add_live_args(parser: argparse.ArgumentParser) -> None:
-    """--live [HOST:PORT] and --live-allow-remote (docs/cli.md)."""
-    parser.add_argument("--live", nargs="?", const=DEFAULT_ADDRESS, metavar="HOST:PORT",
-                        help="serve the bus live to Foxglove (its WebSocket protocol, which "
-                             "foxglove-sdk names foxglove.sdk.v1) on HOST:PORT (default "
-                             f"{DEFAULT_ADDRESS}; loopback only unless --live-allow-remote); "
-                             "docs/live.md")
-    parser.add_argument("--live-allow-remote", action="store_true",
-                        help="let --live listen on an address other machines can reach (prints "
-                             "a warning)")
