@@ -10,9 +10,12 @@ run; the last tests show it catching a wrong-way import, a function-level import
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
+
+from plant_emulator import _kernel_cache_dir
 
 LAYERS = ("dbc", "plant_emulator", "controller", "learner", "bench")
 RANK = {name: i for i, name in enumerate(LAYERS)}
@@ -167,3 +170,134 @@ def test_a_cycle_between_modules_fails(tree):
     (tree / "controller" / "oracle.py").write_text("from controller.policies import x\n")
     assert check(tree) == ["import cycle: controller.oracle -> controller.policies -> "
                            "controller.oracle"]
+
+
+# ---- rooms by job (docs/architecture.md): a job of several modules is a subpackage ------------
+
+MAX_TOP_MODULES = 12
+VERB_ROOM = "bench/commands"  # one module per verb (VERBS), however many verbs there are
+# The one family left at a layer's top: the README promises `dbc.mcap_reader` to log readers.
+PROMISED_FAMILIES = {("dbc", "mcap")}
+
+
+def room_problems(root: Path) -> list[str]:
+    """Packages with more than MAX_TOP_MODULES modules at their top level, and prefix families
+    (``soak.py``, ``soak_faults.py``) at the top level of a layer (one line each)."""
+    problems = []
+    for layer in LAYERS:
+        for init in sorted((root / layer).rglob("__init__.py")):
+            package = init.parent
+            rel = package.relative_to(root).as_posix()
+            modules = sorted(p.stem for p in package.glob("*.py") if not p.stem.startswith("__"))
+            if len(modules) > MAX_TOP_MODULES and rel != VERB_ROOM:
+                problems.append(f"{rel}/ holds {len(modules)} modules at its top level")
+            if rel != layer:
+                continue
+            families: dict[str, list[str]] = {}
+            for stem in modules:
+                families.setdefault(stem.split("_")[0], []).append(stem)
+            problems += [f"{rel}/: {', '.join(f + '.py' for f in family)} share a prefix "
+                         "outside a room of their own"
+                         for prefix, family in sorted(families.items())
+                         if len(family) > 1 and (layer, prefix) not in PROMISED_FAMILIES]
+    return problems
+
+
+def test_packages_are_rooms_by_job():
+    assert room_problems(ROOT) == []
+
+
+def test_a_prefix_family_at_a_layer_top_fails(tree):
+    for stem in ("soak", "soak_report"):
+        (tree / "bench" / f"{stem}.py").write_text("")
+    (tree / "bench" / "soak_faults").mkdir()  # a folder without __init__.py is no room
+    assert room_problems(tree) == ["bench/: soak.py, soak_report.py share a prefix outside a "
+                                   "room of their own"]
+
+
+def test_a_crowded_package_fails(tree):
+    room = tree / "learner" / "twin"
+    room.mkdir()
+    (room / "__init__.py").write_text("")
+    for i in range(MAX_TOP_MODULES + 1):
+        (room / f"m{i}.py").write_text("")
+    assert room_problems(tree) == [f"learner/twin/ holds {MAX_TOP_MODULES + 1} modules at its "
+                                   "top level"]
+
+
+# ---- the module map of docs/architecture.md names what exists ---------------------------------
+
+CODE = re.compile(r"`([^`]+)`")
+DOTTED = re.compile(r"\b(?:%s)(?:\.\w+)+" % "|".join(LAYERS))
+PATH = re.compile(r"^[\w./-]+(?:\.(?:py|dbc|json|md)|/)$")
+
+
+def map_problems(root: Path, doc: str) -> list[str]:
+    """Backticked module paths (from the repo, from a layer package, or a bare name somewhere in
+    the layers) and dotted names (dbc.node.Node) of ``doc`` that do not exist under ``root``."""
+    problems = []
+    names = {p.name for layer in LAYERS for p in (root / layer).rglob("*")}
+    for code in dict.fromkeys(CODE.findall(doc)):
+        if PATH.match(code) and "<" not in code:
+            bare = "/" not in code.rstrip("/")
+            here = [root / code] + [root / layer / code for layer in LAYERS]
+            if not any(p.exists() for p in here) and not (bare and code.rstrip("/") in names):
+                problems.append(f"`{code}`: no such file or folder")
+        for dotted in DOTTED.findall(code):
+            if not _resolves(root, dotted):
+                problems.append(f"`{dotted}`: no such module or name")
+    return problems
+
+
+def _resolves(root: Path, dotted: str) -> bool:
+    """A module path, or a module path and then names defined at its top level (ast, no import)."""
+    parts = dotted.split(".")
+    for i in range(len(parts), 0, -1):
+        base = root.joinpath(*parts[:i])
+        path = base / "__init__.py" if base.is_dir() else base.with_suffix(".py")
+        if path.exists():
+            rest = parts[i:]
+            if not rest:
+                return True
+            tree = ast.parse(path.read_text())
+            defined = {n.name for n in tree.body
+                       if isinstance(n, (ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))}
+            defined |= {t.id for n in tree.body if isinstance(n, ast.Assign)
+                        for t in n.targets if isinstance(t, ast.Name)}
+            defined |= {a.asname or a.name for n in tree.body if isinstance(n, ast.ImportFrom)
+                        for a in n.names}
+            return rest[0] in defined
+    return False
+
+
+def test_the_architecture_map_names_what_exists():
+    doc = (ROOT / "docs" / "architecture.md").read_text()
+    assert map_problems(ROOT, doc) == []
+
+
+def test_the_map_check_finds_a_moved_module(tree):
+    (tree / "learner" / "sim").mkdir()
+    (tree / "learner" / "sim" / "__init__.py").write_text("")
+    (tree / "learner" / "sim" / "simulator.py").write_text("class Scenario:\n    pass\n")
+    doc = ("`learner/sim/simulator.py`, `sim/simulator.py`, `learner.sim.simulator.Scenario`, "
+           "`learner/simulator.py`, `learner.simulator.Scenario`, `learner.sim.simulator.Run`")
+    assert map_problems(tree, doc) == [
+        "`learner/simulator.py`: no such file or folder",
+        "`learner.simulator.Scenario`: no such module or name",
+        "`learner.sim.simulator.Run`: no such module or name",
+    ]
+
+
+# ---- numba's cache key follows kernels into rooms (plant_emulator/__init__.py) ----------------
+
+def test_the_kernel_cache_key_follows_kernels_into_subpackages(tree):
+    room = tree / "controller" / "planning"
+    room.mkdir()
+    (room / "__init__.py").write_text("")
+    (room / "mpc_kernel.py").write_text("from numba import njit\n")
+    before = _kernel_cache_dir(tree)
+    (room / "mpc_kernel.py").write_text("from numba import njit\n# changed\n")
+    changed = _kernel_cache_dir(tree)
+    assert changed != before
+    (room / "notes.py").write_text("# no kernel here\n")
+    assert _kernel_cache_dir(tree) == changed  # a module without kernels changes nothing
