@@ -1,0 +1,1 @@
+"""`bench field`: the field loop, its held-out yardsticks, its report."""

@@ -1,0 +1,1 @@
+"""`bench fleet`: relearning every turbine, the simulated fleet, the engines' costs, the report."""

@@ -1,0 +1,1 @@
+"""`--live`: the bus served to Foxglove, and the address it listens on."""

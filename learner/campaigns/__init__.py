@@ -1,0 +1,1 @@
+"""Campaigns of rollouts: sweeps, the wind classes of `bench gusts`, the reproduction report."""

@@ -1,0 +1,1 @@
+"""Independent jobs on the local process pool or on Ray."""

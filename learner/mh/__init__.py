@@ -1,0 +1,1 @@
+"""RL-MCMC: the MH sampler, parallel chains, diagnostics, the training stages, throughput."""

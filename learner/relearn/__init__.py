@@ -1,0 +1,1 @@
+"""`bench relearn`'s logic: relearning a theta from logged windows, and what it writes."""

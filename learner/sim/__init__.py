@@ -1,0 +1,1 @@
+"""The offline simulator, controllers evaluated on many cases, the rollout as a reward."""
