@@ -238,10 +238,10 @@ def kw2_gain(p: PlantParams | None = None) -> float:
 # ---- valid ranges (docs/plant-model.md "Valid ranges"): outside them the model is not trusted ----
 BETZ_CP = 16.0 / 27.0  # no rotor extracts more than this fraction of the wind's power
 # (lo, hi) of every --plant knob, inclusive; nominal 1. Over all of them together the model's
-# figures stay finite and close its energy balance for every wind of plant_emulator.wind's range
-# (tests/test_bad_input_physics.py). The ends date from the polynomial's lambda^5 torque beyond
-# the fit, which made a rotor in a calm wind too stiff for the step below tsr_scale 0.75 or
-# inertia 0.5 (docs/plant-model.md "Valid ranges").
+# figures stay finite and close its energy balance for every wind of the range of
+# plant_emulator.winds.wind (tests/test_bad_input_physics.py). The ends date from the
+# polynomial's lambda^5 torque beyond the fit, which made a rotor in a calm wind too stiff for
+# the step below tsr_scale 0.75 or inertia 0.5 (docs/plant-model.md "Valid ranges").
 KNOB_RANGES = {
     "cp_amp": (0.5, BETZ_CP / CP_STAR),  # C_p' peak a C_p* <= the Betz limit: a <= 1.486
     "tsr_scale": (0.75, 1.5),            # lambda* from 0.94 to 1.88

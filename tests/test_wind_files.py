@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from learner.simulator import Scenario
+from learner.sim.simulator import Scenario
 from plant_emulator.kernels import aero_torque, cp, cq_nominal
 from plant_emulator.params import (
     CP_FIT_EDGE,
@@ -25,8 +25,8 @@ from plant_emulator.params import (
     cq_fit,
 )
 from plant_emulator.plant import BALANCE_TOLERANCE, energy_balance
-from plant_emulator.wind import parse_wind
-from plant_emulator.wind_checks import WIND_MAX_M_S
+from plant_emulator.winds.wind import parse_wind
+from plant_emulator.winds.wind_checks import WIND_MAX_M_S
 
 ENERGIES = ("energy_star_J", "energy_aero_J", "energy_elec_J", "energy_friction_J",
             "energy_copper_J", "ke_end_J")

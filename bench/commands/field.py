@@ -12,12 +12,18 @@ from __future__ import annotations
 
 import argparse
 
-from bench.commands.common import Output, positive_int, positive_number, seed_number, writing
-from bench.commands.push import add_key_file_arg
-from bench.live_address import add_live_args, listen_address
+from bench.commands.common import (
+    Output,
+    positive_int,
+    positive_number,
+    positive_seconds,
+    seed_number,
+    writing,
+)
+from bench.commands.options import add_bus_args, add_key_file_arg, add_live_args, add_relearn_args
+from bench.live.live_address import listen_address
 
 positive_minutes = positive_number("simulated minutes")
-positive_seconds = positive_number("s")
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -44,17 +50,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                    help="noise seed of round 1 (round k: + k - 1), the held-out run's and the "
                         "chains' seed (default 1)")
     add_key_file_arg(parser=p)
-    p.add_argument("--window", type=positive_seconds, default=150.0, metavar="S",
-                   help="relearning window, simulated seconds (default 150)")
-    p.add_argument("--iterations", type=int, default=300,
-                   help="MH iterations per chain per round (default 300)")
-    p.add_argument("--chains", type=int, default=2, help="chains per round (default 2)")
-    p.add_argument("--max-windows", type=positive_int, default=None, metavar="N",
-                   help="relearn on at most N windows, evenly spread (default all)")
+    add_relearn_args(p, per=" per round")
     p.add_argument("--processes", type=positive_int, default=None,
                    help="relearning worker processes (default automatic)")
-    p.add_argument("--interface", metavar="NAME", help="python-can interface (default virtual)")
-    p.add_argument("--channel", metavar="CH", help="python-can channel")
+    add_bus_args(p, "python-can interface (default virtual)")
     p.add_argument("--lockstep-timeout", type=positive_seconds, default=1.0, metavar="S",
                    help="wall seconds the plant waits for a tick's command (default 1)")
     add_live_args(p)
@@ -83,8 +82,8 @@ def _command(args: argparse.Namespace) -> str:
 
 
 def _outputs(rounds: int) -> tuple[str, ...]:
-    """Every file and folder bench field writes into DIR (bench/field.py FieldConfig)."""
-    from bench.field_report import FILES
+    """Every file and folder bench field writes into DIR (bench/field/field.py FieldConfig)."""
+    from bench.field.field_report import FILES
 
     per_round = [name for k in range(1, rounds + 1)
                  for name in (f"round-{k}.mcap", f"theta-{k}.json", f"theta-{k}.twin.json",
@@ -99,8 +98,8 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from bench.commands.common import spec_files
-    from bench.field import FieldConfig, check_field, run_field
-    from bench.field_report import energy_table, round_line, twin_table, write_report
+    from bench.field.field import FieldConfig, check_field, run_field
+    from bench.field.field_report import energy_table, round_line, twin_table, write_report
     from controller.thetas import shipped_theta_path
 
     live = (None if args.live is None  # a bad address or a port in use: one line, exit 2
@@ -130,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
             sys.stderr.write("bench field: no key (--key-file or $BENCH_PARAM_KEY_FILE): the "
                              "pushes go unauthenticated, taken on CRC alone\n")
         if live is not None:  # one server and listener node for every round (docs/live.md)
-            from bench.live import announced_live_view
+            from bench.live.live import announced_live_view
         with nullcontext() if live is None else announced_live_view(plan.bus, live,
                                                                      "field") as viewer:
             report = run_field(cfg, plan, on_round)

@@ -5,10 +5,10 @@
                         [--iterations N] [--chains K] [--seed N] [...] [engine options]
     bench fleet perf --out DIR [--winds W] [--duration S] [--repeats N] [--json]
 
-make: N simulated aged turbines, each a bus run with its MCAP log (bench/fleet_make.py).
+make: N simulated aged turbines, each a bus run with its MCAP log (bench/fleet/fleet_make.py).
 relearn: each turbine's twin identified and its theta relearned from its logs as `bench relearn`
 does, scored on held-out winds, a fleet report and theta files for `bench push`
-(bench/fleet.py). perf: the engines' measured costs (bench/fleet_perf.py).
+(bench/fleet/fleet.py). perf: the engines' measured costs (bench/fleet/fleet_perf.py).
 Engine options: --engine local|ray, --ray-address HOST:PORT, --workers N.
 """
 
@@ -17,8 +17,9 @@ from __future__ import annotations
 import argparse
 
 from bench.commands.common import Output, positive_int, positive_number, seed_number, writing
-from bench.commands.engines import add_engine_args, engine_from_args
+from bench.commands.engines import engine_from_args
 from bench.commands.extras import needs_extra
+from bench.commands.options import add_engine_args, add_relearn_args
 
 REPORT_FILES = ("report.md", "report.json", "fleet.png")
 
@@ -48,12 +49,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                      help="a held-out wind (repeatable; default dryden:seed=1500)")
     rel.add_argument("--heldout-duration", type=positive_number("s"), default=600.0,
                      metavar="S", help="held-out simulated seconds (600)")
-    rel.add_argument("--window", type=positive_number("s"), default=150.0, metavar="S")
-    rel.add_argument("--iterations", type=int, default=300, help="MH iterations per chain")
-    rel.add_argument("--chains", type=int, default=2, help="chains per turbine")
+    add_relearn_args(rel, per=" per turbine")
     rel.add_argument("--seed", type=seed_number, default=1,
                      help="chain seed (as bench relearn) and held-out noise seed")
-    rel.add_argument("--max-windows", type=positive_int, default=None, metavar="N")
     add_engine_args(rel)
     rel.add_argument("--no-progress", action="store_true")
     rel.add_argument("--json", action="store_true", help="report.json's object on stdout")
@@ -91,7 +89,7 @@ def run_make(args: argparse.Namespace) -> int:
     import shlex
     from pathlib import Path
 
-    from bench.fleet_make import draw_turbines, make_fleet
+    from bench.fleet.fleet_make import draw_turbines, make_fleet
 
     turbines = draw_turbines(args.turbines, args.seed)
     out = Path(args.out)
@@ -122,13 +120,13 @@ def run_relearn(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from bench.field_heldout import check_heldout_s
-    from bench.fleet import HELDOUT_WINDS, FleetConfig, relearn_fleet, turbine_folders
-    from bench.fleet_report import judged_on, percent, write_report
-    from learner.engine import LocalPool
-    from learner.relearn import load_input_theta
-    from learner.train import check_mh_settings
-    from plant_emulator.wind import parse_wind
+    from bench.field.field_heldout import check_heldout_s
+    from bench.fleet.fleet import HELDOUT_WINDS, FleetConfig, relearn_fleet, turbine_folders
+    from bench.fleet.fleet_report import judged_on, percent, write_report
+    from learner.engine.engine import LocalPool
+    from learner.mh.train import check_mh_settings
+    from learner.relearn.relearn import load_input_theta
+    from plant_emulator.winds.wind import parse_wind
 
     check_mh_settings(args.iterations, args.chains, None)
     check_heldout_s(args.heldout_duration, "--heldout-duration")
@@ -185,7 +183,7 @@ def run_perf(args: argparse.Namespace) -> int:
     out = Path(args.out)
     with writing([Output("--out", out, "dir", writes=("perf.json",))]):
         with needs_extra("fleet", "bench fleet perf"):
-            from bench.fleet_perf import measure
+            from bench.fleet.fleet_perf import measure
         r = measure(out, args.winds, args.duration, args.repeats)
     if args.json:
         sys.stdout.write(json.dumps(r) + "\n")
