@@ -7,6 +7,7 @@ import importlib
 import sys
 
 from bench.commands import VERBS
+from bench.commands.options import settle
 from bench.commands.common import (
     EXIT_TERMINATED,
     interrupt_status,
@@ -40,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = settle(build_parser().parse_args(argv))  # the settings' defaults (options.py)
     # SIGTERM (what `timeout` and CI runners send) stops a verb as Ctrl-C does; exit status 143
     with sigterm_as_interrupt():
         try:

@@ -27,6 +27,7 @@ from dbc.bus import resolve_bus
 from dbc.errors import SpecError
 from dbc.mcap_reader import read_decoded
 from dbc.ticks import unwrap_sequence
+from learner.sim.scores import vs_oracle
 from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w
 
 
@@ -56,14 +57,15 @@ def learned_controller() -> str:
 
 
 def summary_table(rows: dict[str, dict]) -> str:
-    """Markdown table; ratios to the oracle's E_elec + KE when the oracle ran."""
+    """Markdown table; "vs oracle" with the KE term (learner.sim.scores.vs_oracle: E_elec + KE_end
+    over the oracle's) when the oracle ran."""
     oracle = rows.get("oracle (offline)")
     lines = ["| controller | E_elec [J] | eff_aero | eff_elec | vs oracle | frames sent/rejected "
              "| timeouts | wall [s] |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for name, m in rows.items():
         ratio = ""
         if oracle:
-            ratio = f"{(m['energy_elec_J'] + m['ke_end_J']) / (oracle['energy_elec_J'] + oracle['ke_end_J']):.4f}"
+            ratio = f"{vs_oracle(m, oracle, with_ke=True):.4f}"
         frames = (f"{m['frames_sent']}/{m['frames_rejected']}" if "frames_sent" in m else "-")
         lines.append(f"| {name} | {m['energy_elec_J']:.0f} | {m['efficiency_aero']:.4f} | "
                      f"{m['efficiency_elec']:.4f} | {ratio} | {frames} | "

@@ -110,3 +110,8 @@ def c_inner_spec(spec: str) -> ControllerSpec:
         raise SpecError(f"unknown controller '{spec}' (the C node: c:kw2, c:rlmcmc, "
                         "c:rbf:PATH.json)")
     return parse_controller(inner)
+
+
+def theta_controller(theta: str) -> str:
+    """The controller spec that runs a theta: ``rlmcmc`` (the shipped one) or ``rbf:FILE``."""
+    return theta if theta == "rlmcmc" else f"rbf:{theta}"

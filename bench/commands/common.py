@@ -229,7 +229,12 @@ FLAGS = {"iterations": "--iterations", "chains": "--chains", "step": "--step", "
          "twin": "--twin", "out": "--out", "report": "--report", "init": "--init",
          "allow_evaluation_winds": "--allow-evaluation-winds", "policy": "--policy",
          "nodes": "--nodes", "interface": "--interface", "channel": "--channel",
-         "address": "--ray-address", "gusts": "--gusts"}
+         "address": "--ray-address", "gusts": "--gusts", "theta": "--theta", "seed": "--seed",
+         "rounds": "--rounds", "round_s": "--round-minutes", "heldout_s": "--heldout-duration",
+         "heldout_wind": "--heldout-wind", "heldout_winds": "--heldout-wind",
+         "episodes": "--episodes", "episode_s": "--episode-seconds", "tau": "--tau",
+         "noise_min": "--noise-min", "n_steps": "--n-steps", "cut_in_rad_s": "--cut-in",
+         "cut_full_rad_s": "--cut-full"}
 
 
 def with_flags(message: str) -> str:

@@ -20,42 +20,57 @@ from bench.commands.common import (
     seed_number,
     writing,
 )
-from bench.commands.options import add_bus_args, add_key_file_arg, add_live_args, add_relearn_args
+from bench.commands.options import (
+    SettingsDefault,
+    add_bus_args,
+    add_key_file_arg,
+    add_live_args,
+    add_relearn_args,
+)
 from bench.live.live_address import listen_address
 
 positive_minutes = positive_number("simulated minutes")
+FIELD_SETTINGS = "bench.field.field:FieldConfig"
+
+
+def _default(field: str, unit: float = 1.0) -> SettingsDefault:
+    """The default of FieldConfig's ``field`` (read when used: bench/field imports learner)."""
+    return SettingsDefault(FIELD_SETTINGS, field, unit)
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("field", help="the field loop: run, identify, relearn, push, "
                                             "repeat", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--plant", default="", metavar="K=V,...",
+    p.add_argument("--plant", default=_default("plant"), metavar="K=V,...",
                    help="the aged plant's knobs: cp_amp, tsr_scale, friction, inertia "
                         "(default nominal)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--rounds", type=int, default=4, help="rounds (default 4)")
-    p.add_argument("--round-minutes", type=positive_minutes, default=15.0, metavar="M",
-                   help="simulated minutes per round, rounded to 10 ms (default 15)")
-    p.add_argument("--wind", default="dryden:seed=4000", metavar="SPEC",
+    p.add_argument("--rounds", type=int, default=_default("rounds"),
+                   help="rounds (default %(default)s)")
+    p.add_argument("--round-minutes", type=positive_minutes, default=_default("round_s", 60.0),
+                   metavar="M", help="simulated minutes per round, rounded to 10 ms (default "
+                                     "%(default)s)")
+    p.add_argument("--wind", default=_default("wind"), metavar="SPEC",
                    help="the field wind; a Dryden or Kaimal seed advances by one per round; "
-                        "seeds >= 1000 (default dryden:seed=4000)")
-    p.add_argument("--theta", default="rlmcmc", metavar="IN.json|rlmcmc",
-                   help="the theta the controller starts with (default rlmcmc)")
+                        "seeds >= 1000 (default %(default)s)")
+    p.add_argument("--theta", default=_default("theta"), metavar="IN.json|rlmcmc",
+                   help="the theta the controller starts with (default %(default)s)")
     p.add_argument("--heldout-wind", default=None, metavar="SPEC",
                    help="the held-out wind (default Dryden, the seed after the rounds')")
-    p.add_argument("--heldout-duration", type=positive_seconds, default=600.0, metavar="S",
-                   help="held-out simulated seconds (default 600)")
-    p.add_argument("--seed", type=seed_number, default=1,
+    p.add_argument("--heldout-duration", type=positive_seconds, default=_default("heldout_s"),
+                   metavar="S", help="held-out simulated seconds (default %(default)s)")
+    p.add_argument("--seed", type=seed_number, default=_default("seed"),
                    help="noise seed of round 1 (round k: + k - 1), the held-out run's and the "
-                        "chains' seed (default 1)")
+                        "chains' seed (default %(default)s)")
     add_key_file_arg(parser=p)
     add_relearn_args(p, per=" per round")
     p.add_argument("--processes", type=positive_int, default=None,
                    help="relearning worker processes (default automatic)")
     add_bus_args(p, "python-can interface (default virtual)")
-    p.add_argument("--lockstep-timeout", type=positive_seconds, default=1.0, metavar="S",
-                   help="wall seconds the plant waits for a tick's command (default 1)")
+    p.add_argument("--lockstep-timeout", type=positive_seconds,
+                   default=_default("lockstep_timeout_s"), metavar="S",
+                   help="wall seconds the plant waits for a tick's command (default %(default)s)")
     add_live_args(p)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true", help="print report.json's object on stdout")

@@ -19,9 +19,14 @@ import argparse
 from bench.commands.common import Output, positive_int, positive_number, seed_number, writing
 from bench.commands.engines import engine_from_args
 from bench.commands.extras import needs_extra
-from bench.commands.options import add_engine_args, add_relearn_args
+from bench.commands.options import SettingsDefault, add_engine_args, add_relearn_args
 
 REPORT_FILES = ("report.md", "report.json", "fleet.png")
+
+
+def _fleet_default(field: str) -> SettingsDefault:
+    """The default of FleetConfig's ``field`` (read when used: bench/fleet imports learner)."""
+    return SettingsDefault("bench.fleet.fleet:FleetConfig", field)
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -43,15 +48,17 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     rel = sub.add_parser("relearn", help="identify and relearn every turbine from its logs")
     rel.add_argument("dirs", nargs="+", metavar="DIR", help="a turbine's folder of MCAP logs")
     rel.add_argument("--out", required=True, metavar="OUT", help="report folder")
-    rel.add_argument("--theta", default="rlmcmc", metavar="IN.json|rlmcmc",
-                     help="the theta the turbines run (default rlmcmc)")
-    rel.add_argument("--heldout-wind", action="append", default=None, metavar="SPEC",
-                     help="a held-out wind (repeatable; default dryden:seed=1500)")
-    rel.add_argument("--heldout-duration", type=positive_number("s"), default=600.0,
-                     metavar="S", help="held-out simulated seconds (600)")
+    rel.add_argument("--theta", default=_fleet_default("theta"), metavar="IN.json|rlmcmc",
+                     help="the theta the turbines run (default %(default)s)")
+    winds = rel.add_argument("--heldout-wind", action="append", default=None, metavar="SPEC",
+                             help="a held-out wind (repeatable; default %(settings)s)")
+    winds.settings = _fleet_default("heldout_winds")  # (append: its default must stay None)
+    rel.add_argument("--heldout-duration", type=positive_number("s"),
+                     default=_fleet_default("heldout_s"), metavar="S",
+                     help="held-out simulated seconds (%(default)s)")
     add_relearn_args(rel, per=" per turbine")
-    rel.add_argument("--seed", type=seed_number, default=1,
-                     help="chain seed (as bench relearn) and held-out noise seed")
+    rel.add_argument("--seed", type=seed_number, default=_fleet_default("seed"),
+                     help="chain seed (as bench relearn) and held-out noise seed (%(default)s)")
     add_engine_args(rel)
     rel.add_argument("--no-progress", action="store_true")
     rel.add_argument("--json", action="store_true", help="report.json's object on stdout")
@@ -120,27 +127,26 @@ def run_relearn(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from bench.field.field_heldout import check_heldout_s
-    from bench.fleet.fleet import HELDOUT_WINDS, FleetConfig, relearn_fleet, turbine_folders
+    from dataclasses import replace
+
+    from bench.fleet.fleet import FleetConfig, relearn_fleet, turbine_folders
     from bench.fleet.fleet_report import judged_on, percent, write_report
     from learner.engine.engine import LocalPool
-    from learner.mh.train import check_mh_settings
     from learner.relearn.relearn import load_input_theta
-    from plant_emulator.winds.wind import parse_wind
 
-    check_mh_settings(args.iterations, args.chains, None)
-    check_heldout_s(args.heldout_duration, "--heldout-duration")
+    out = Path(args.out)
+    winds = tuple(args.heldout_wind or FleetConfig.heldout_winds)
+    cfg = FleetConfig(out, args.theta, winds, args.heldout_duration, args.seed,  # bad settings:
+                      args.window, args.iterations, args.chains, args.max_windows,  # SpecError
+                      args.workers)
     turbines = turbine_folders(args.dirs)
     load_input_theta(args.theta)
-    winds = tuple(args.heldout_wind or HELDOUT_WINDS)
-    for wind in winds:
-        parse_wind(wind)
-    out = Path(args.out)
     command = shlex.join(["bench", "fleet", "relearn", *args.dirs, "--out", args.out,
                           "--theta", args.theta, *(w for wind in winds
                                                    for w in ("--heldout-wind", wind)),
                           "--iterations", str(args.iterations), "--chains", str(args.chains),
                           "--seed", str(args.seed), *_engine_words(args)])
+    cfg = replace(cfg, command=command)
     inputs = [log for t in turbines for log in t.logs]
     if args.theta != "rlmcmc":
         inputs.append(args.theta)
@@ -148,9 +154,7 @@ def run_relearn(args: argparse.Namespace) -> int:
     with writing([Output("--out", out, "dir", writes=writes)], inputs):
         with engine_from_args(args) as engine:
             on_ray = engine.name == "ray"
-            cfg = FleetConfig(out, args.theta, winds, args.heldout_duration, args.seed,
-                              args.window, args.iterations, args.chains, args.max_windows,
-                              args.workers, engine if on_ray else None, command)
+            cfg = replace(cfg, chains_engine=engine if on_ray else None)
             bar = _bar(len(turbines), "fleet relearn", "turbine", args.no_progress)
             try:
                 report = relearn_fleet(cfg, turbines, engine if on_ray else LocalPool(1),

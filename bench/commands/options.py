@@ -5,6 +5,7 @@ Light on purpose (no numba, no python-can): every parser imports it for `bench -
 from __future__ import annotations
 
 import argparse
+import importlib
 
 from bench.commands.common import positive_int, positive_seconds, seed_number
 from bench.live.live_address import DEFAULT_ADDRESS
@@ -67,16 +68,52 @@ def add_live_args(parser: argparse.ArgumentParser) -> None:
                              "a warning)")
 
 
+class SettingsDefault:
+    """An option's default read from a field of a settings class (``module:Class``) when first
+    used, never re-typed here: the settings live in learner/ (or import it), which building the
+    parser does not (`bench --help` and `bench run` stay light); ``unit``: the field's value per
+    unit of the option (60 for seconds given in minutes). ``%(default)s`` in a help text shows it;
+    :func:`settle` puts the value into the parsed arguments."""
+
+    def __init__(self, where: str, field: str, unit: float = 1.0) -> None:
+        self.where, self.field, self.unit = where, field, unit
+
+    @property
+    def value(self):
+        module, _, name = self.where.partition(":")
+        value = getattr(getattr(importlib.import_module(module), name), self.field)
+        return value if self.unit == 1.0 else value / self.unit
+
+    def __str__(self) -> str:
+        value = self.value
+        if isinstance(value, tuple):
+            return " ".join(map(str, value))
+        return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def settle(args: argparse.Namespace) -> argparse.Namespace:
+    """``args`` with every option left at a :class:`SettingsDefault` set to the settings' value."""
+    for name, value in vars(args).items():
+        if isinstance(value, SettingsDefault):
+            setattr(args, name, value.value)
+    return args
+
+
+RELEARN_SETTINGS = "learner.relearn.relearn:RelearnConfig"
+
+
 def add_relearn_args(parser: argparse.ArgumentParser, per: str = "") -> None:
     """--window S, --iterations N, --chains K and --max-windows N of a relearning (`bench
-    relearn`, and per round or per turbine `bench field` and `bench fleet relearn`); ``per``
-    ends the help of the counts (" per round")."""
-    parser.add_argument("--window", type=positive_seconds, default=150.0, metavar="S",
-                        help="relearning window, simulated seconds (default 150)")
-    parser.add_argument("--iterations", type=int, default=300,
-                        help=f"MH iterations per chain{per} (default 300)")
-    parser.add_argument("--chains", type=int, default=2,
-                        help=f"parallel chains{per} (default 2)")
+    relearn`, and per round or per turbine `bench field` and `bench fleet relearn`), their
+    defaults RelearnConfig's; ``per`` ends the help of the counts (" per round")."""
+    parser.add_argument("--window", type=positive_seconds, metavar="S",
+                        default=SettingsDefault(RELEARN_SETTINGS, "window_s"),
+                        help="relearning window, simulated seconds (default %(default)s)")
+    parser.add_argument("--iterations", type=int,
+                        default=SettingsDefault(RELEARN_SETTINGS, "iterations"),
+                        help=f"MH iterations per chain{per} (default %(default)s)")
+    parser.add_argument("--chains", type=int, default=SettingsDefault(RELEARN_SETTINGS, "chains"),
+                        help=f"parallel chains{per} (default %(default)s)")
     parser.add_argument("--max-windows", type=positive_int, default=None, metavar="N",
                         help="relearn on at most N windows, evenly spread (default all)")
 

@@ -110,11 +110,9 @@ def run(args: argparse.Namespace) -> int:
     from collections import Counter
 
     from learner.engine.engine import using
-    from learner.mh.train import check_mh_settings
     from learner.relearn.relearn import RelearnConfig, relearn
 
-    check_mh_settings(args.iterations, args.chains, args.step, args.q)  # train's rule too
-    cfg = RelearnConfig(
+    cfg = RelearnConfig(  # bad settings: SpecError naming the field (the CLI writes the flag)
         logs=args.log, theta=args.theta, out=args.out, window_s=args.window,
         iterations=args.iterations, chains=args.chains, seed=args.seed, reward=args.reward,
         q=args.q, step=args.step, adaptive=args.adaptive, noise=args.noise == "on",

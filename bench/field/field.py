@@ -19,16 +19,23 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from bench.field.field_heldout import HeldOut, check_heldout_s
+from bench.field.field_heldout import HeldOut
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from bench.push import push
+from controller.specs import theta_controller
 from dbc.auth import ParamKey, controller_key_file, load_key
 from dbc.bus import BusConfig, resolve_bus
 from dbc.errors import SpecError
-from learner.logs.logwindows import DT_TICK_S
-from learner.mh.train import check_mh_settings, check_training_winds
-from learner.relearn.relearn import MAX_VERSION, RelearnConfig, load_input_theta, relearn
+from learner.mh.train import check_training_winds
+from learner.relearn.relearn import (
+    MAX_VERSION,
+    RelearnConfig,
+    check_relearn_settings,
+    load_input_theta,
+    relearn,
+)
+from learner.sim.scores import check_heldout_s
 from plant_emulator.params import PlantParams, check_duration, check_seed
 from plant_emulator.winds.wind import parse_wind
 
@@ -42,10 +49,10 @@ class FieldConfig:
     """Inputs of one field campaign (the options of `bench field`; units in the names)."""
 
     out: Path
-    plant: str
-    rounds: int
-    round_s: float
-    wind: str
+    plant: str = ""
+    rounds: int = 4
+    round_s: float = 900.0
+    wind: str = "dryden:seed=4000"
     theta: str = "rlmcmc"
     heldout_wind: str | None = None
     heldout_s: float = 600.0
@@ -54,13 +61,28 @@ class FieldConfig:
     interface: str | None = None
     channel: str | None = None
     lockstep_timeout_s: float = 1.0
-    window_s: float = 150.0
-    iterations: int = 300
-    chains: int = 2
+    window_s: float = RelearnConfig.window_s       # a round's relearning: bench relearn's defaults
+    iterations: int = RelearnConfig.iterations
+    chains: int = RelearnConfig.chains
     max_windows: int | None = None
     processes: int | None = None
     progress: bool = True
     command: str = ""
+
+    def __post_init__(self) -> None:
+        """SpecError naming the field for a setting out of its range: plant knobs, rounds < 1, a
+        round or held-out duration (check_duration, check_heldout_s), a round shorter than a
+        window, the rounds' noise seeds, the relearning's settings (check_relearn_settings)."""
+        PlantParams.from_knobs(self.plant)
+        if self.rounds < 1:
+            raise SpecError(f"`rounds` must be >= 1, got {self.rounds}")
+        check_duration(self.round_s, "`round_s`")
+        check_heldout_s(self.heldout_s, "`heldout_s`")
+        check_relearn_settings(self.window_s, self.iterations, self.chains, self.max_windows)
+        if self.window_s > self.round_s:
+            raise SpecError(f"`window_s` {self.window_s:g} s is longer than a round "
+                            f"({self.round_s:g} s): no log would have a window")
+        check_seed(self.seed + self.rounds - 1, "`seed` + rounds - 1")
 
     def log(self, k: int) -> Path:
         return self.out / f"round-{k}.mcap"
@@ -118,43 +140,26 @@ def default_heldout(winds: list[str]) -> str:
 
 
 def check_field(cfg: FieldConfig) -> Plan:
-    """Every input of a campaign, before anything runs or is written; SpecError (one line) for
-    bad plant knobs, rounds < 1, a round shorter than a window, a window not of whole ticks, an
-    evaluation wind (seed < 1000) for the field, a held-out wind a round runs, bad relearning
-    settings, a theta whose versions would not fit the bus, a bad key file or bus."""
-    PlantParams.from_knobs(cfg.plant)
-    if cfg.rounds < 1:
-        raise SpecError(f"--rounds must be >= 1, got {cfg.rounds}")
-    check_duration(cfg.round_s, "--round-minutes")
-    check_heldout_s(cfg.heldout_s, "--heldout-duration")
-    if abs(cfg.window_s / DT_TICK_S - round(cfg.window_s / DT_TICK_S)) > 1e-6:
-        raise SpecError("--window must be a whole number of 10 ms control ticks")
-    if cfg.window_s > cfg.round_s:
-        raise SpecError(f"--window {cfg.window_s:g} s is longer than a round "
-                        f"({cfg.round_s:g} s): no log would have a window")
-    check_seed(cfg.seed + cfg.rounds - 1, "--seed + rounds - 1")
-    check_mh_settings(cfg.iterations, cfg.chains, None)
+    """The inputs of a campaign beyond its settings' ranges (FieldConfig checks those), before
+    anything runs or is written; SpecError (one line) for an evaluation wind (seed < 1000) for
+    the field, a held-out wind a round runs, a theta whose versions would not fit the bus, a bad
+    key file or bus."""
     winds = round_winds(cfg.wind, cfg.rounds)
     check_training_winds(winds)
     heldout = cfg.heldout_wind or default_heldout(winds)
     parse_wind(heldout)
     if heldout in winds:
-        raise SpecError(f"--heldout-wind {heldout}: a round runs that wind, so it is not "
+        raise SpecError(f"`heldout_wind` {heldout}: a round runs that wind, so it is not "
                         "held out")
     _theta, doc, _source = load_input_theta(cfg.theta)
     start_version = int(doc.get("version", 0))
     if start_version + cfg.rounds > MAX_VERSION:
-        raise SpecError(f"--theta {cfg.theta}: version {start_version} + {cfg.rounds} rounds "
+        raise SpecError(f"`theta` {cfg.theta}: version {start_version} + {cfg.rounds} rounds "
                         "does not fit the bus's 16-bit ParamVersion")
     key_file = controller_key_file(cfg.key_file)
     key = load_key(key_file) if key_file else None
     bus = resolve_bus(cfg.interface or "virtual", cfg.channel)
     return Plan(winds, heldout, bus, key, start_version)
-
-
-def controller_spec(theta: str) -> str:
-    """The controller spec of a theta: ``rlmcmc`` or ``rbf:FILE``."""
-    return theta if theta == "rlmcmc" else f"rbf:{theta}"
 
 
 def push_at_start(theta_file: Path | None, bus: BusConfig, key: ParamKey | None,
@@ -235,12 +240,12 @@ def run_field(cfg: FieldConfig, plan: Plan,
     try:
         bar.set_postfix_str("held-out reference (kw2, start, oracle)")
         heldout = HeldOut(plan.heldout_wind, cfg.heldout_s, cfg.plant, cfg.seed)
-        heldout.run_reference(controller_spec(cfg.theta))
+        heldout.run_reference(theta_controller(cfg.theta))
         running, pending = cfg.theta, None
         rows: list[dict] = []
         for k in range(1, cfg.rounds + 1):
             bar.set_postfix_str(f"round {k}: bus")
-            started = controller_spec(running)
+            started = theta_controller(running)
             result, pushed = bus_run(cfg, plan, plan.winds[k - 1], started,
                                      cfg.round_s, cfg.seed + k - 1, cfg.log(k), pending)
             ran = controller_report(result)
@@ -266,7 +271,7 @@ def run_field(cfg: FieldConfig, plan: Plan,
             pending = Path(relearned["theta"])
             bar.update(1)
         bar.set_postfix_str("final push")
-        result, pushed = bus_run(cfg, plan, plan.winds[-1], controller_spec(running),
+        result, pushed = bus_run(cfg, plan, plan.winds[-1], theta_controller(running),
                                  FINAL_PUSH_S, cfg.seed + cfg.rounds, None, pending)
         rows[-1]["push"] = push_record(pushed, controller_report(result),
                                        f"final {FINAL_PUSH_S:g} s run")

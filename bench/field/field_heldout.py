@@ -11,29 +11,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from dbc.errors import SpecError
+from learner.sim.scores import heldout_energies, vs_oracle
 from learner.sim.simulator import Scenario
-from plant_emulator.params import PlantParams, check_duration
-
-# a held-out run starts the rotor from rest: on the default held-out wind the shipped rlmcmc
-# draws no current in its first 5 s, so a shorter run has nothing to score (docs/cli.md)
-HELDOUT_MIN_S = 10.0
-
-
-def check_heldout_s(value: float, what: str) -> float:
-    """``value`` [s] if it is a held-out duration that can be scored (at least HELDOUT_MIN_S and
-    within the memory check), else SpecError naming ``what``."""
-    value = check_duration(value, what)
-    if value < HELDOUT_MIN_S:
-        raise SpecError(f"{what} must be >= {HELDOUT_MIN_S:g} s: a held-out run starts from "
-                        f"rest and {value:g} s is all spin-up, nothing to score")
-    return value
-
-
-def energy_row(metrics: dict) -> dict:
-    """E_elec and the rotor's final kinetic energy [J] of one offline run."""
-    return {"energy_elec_J": float(metrics["energy_elec_J"]),
-            "ke_end_J": float(metrics["ke_end_J"]), "faults": list(metrics.get("faults", []))}
+from plant_emulator.params import PlantParams
 
 
 @dataclass
@@ -52,8 +32,8 @@ class HeldOut:
                                  PlantParams.from_knobs(self.plant, noise=True), seed=self.seed)
 
     def run(self, controller: str) -> dict:
-        """E_elec and KE_end [J] of one controller spec (docs/cli.md, "Controller specs")."""
-        return energy_row(self.scenario.run(controller).metrics)
+        """E_elec and KE_end [J] of one controller spec (learner.sim.scores.heldout_energies)."""
+        return heldout_energies([self.scenario], {"run": controller})["run"]
 
     def run_reference(self, start_controller: str) -> None:
         """The runs every round is compared with: the nominal kw2, the starting theta
@@ -65,7 +45,7 @@ class HeldOut:
     def score(self, theta_file: str, twin_file: str) -> dict:
         """A round's rows: its relearned theta and kw2 on its twin (``kw2:twin=``), each with
         ``vs_kw2`` (E_elec / the nominal kw2's) and ``vs_oracle`` ((E_elec + KE_end) / the
-        oracle's), beside the reference rows with the same ratios."""
+        oracle's: learner.sim.scores.vs_oracle with the KE term), beside the reference rows with the same ratios."""
         rows = dict(self.reference)
         rows["rlmcmc"] = self.run(f"rbf:{theta_file}")
         rows["kw2_twin"] = self.run(f"kw2:twin={twin_file}")
@@ -74,6 +54,5 @@ class HeldOut:
     def ratios(self, row: dict) -> dict:
         """``row`` with its ratios to the nominal kw2 and to the oracle (module docstring)."""
         kw2, oracle = self.reference["kw2"], self.reference["oracle"]
-        total = oracle["energy_elec_J"] + oracle["ke_end_J"]
         return dict(row, vs_kw2=row["energy_elec_J"] / kw2["energy_elec_J"],
-                    vs_oracle=(row["energy_elec_J"] + row["ke_end_J"]) / total)
+                    vs_oracle=vs_oracle(row, oracle, with_ke=True))

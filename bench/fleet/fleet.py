@@ -20,10 +20,13 @@ from bench.commands.common import with_flags  # a turbine's error, as the CLI sa
 from bench.orchestration.result import rel_diff
 from dbc.errors import SpecError
 from learner.engine.engine import Engine, LocalPool, using
-from learner.relearn.relearn import RelearnConfig, relearn
+from controller.specs import theta_controller
+from learner.relearn.relearn import RelearnConfig, check_relearn_settings, relearn
+from learner.sim.scores import check_heldout_s, heldout_energies
 from learner.sim.simulator import Scenario
 from learner.twin.twin import Twin
 from plant_emulator.params import PlantParams
+from plant_emulator.winds.wind import parse_wind
 
 HELDOUT_WINDS = ("dryden:seed=1500",)   # docs/learning.md's held-out wind of the aged rotors
 LOG_GLOB = "*.mcap"
@@ -48,13 +51,21 @@ class FleetConfig:
     heldout_winds: tuple[str, ...] = HELDOUT_WINDS
     heldout_s: float = 600.0
     seed: int = 1
-    window_s: float = 150.0
-    iterations: int = 300
-    chains: int = 2
+    window_s: float = RelearnConfig.window_s       # a turbine's relearning: bench relearn's
+    iterations: int = RelearnConfig.iterations     # defaults
+    chains: int = RelearnConfig.chains
     max_windows: int | None = None
     processes: int | None = None
     chains_engine: Engine | None = None
     command: str = ""
+
+    def __post_init__(self) -> None:
+        """SpecError naming the field for a setting out of its range: the relearning's
+        (check_relearn_settings), the held-out duration (check_heldout_s) and winds."""
+        check_relearn_settings(self.window_s, self.iterations, self.chains, self.max_windows)
+        check_heldout_s(self.heldout_s, "`heldout_s`")
+        for wind in self.heldout_winds:
+            parse_wind(wind)
 
 
 def turbine_folders(dirs: list[str]) -> list[TurbineLogs]:
@@ -86,11 +97,6 @@ def turbine_folders(dirs: list[str]) -> list[TurbineLogs]:
     return out
 
 
-def controller_of(theta: str) -> str:
-    """The controller spec of a theta: ``rlmcmc`` or ``rbf:FILE``."""
-    return theta if theta == "rlmcmc" else f"rbf:{theta}"
-
-
 def heldout(cfg: FleetConfig, new_theta: str, twin_file: str, truth: dict | None) -> dict:
     """The held-out score (module docstring) on the twin and, with ``truth``, the true plant:
     {plant: {``energy_J`` {controller: E_elec summed over the winds}, ``gain_vs_old``,
@@ -100,15 +106,14 @@ def heldout(cfg: FleetConfig, new_theta: str, twin_file: str, truth: dict | None
     if truth is not None:
         text = ",".join(f"{k}={v!r}" for k, v in truth.items())
         plants["truth"] = PlantParams.from_knobs(text, noise=True)
-    controllers = {"new": controller_of(new_theta), "old": controller_of(cfg.theta),
+    controllers = {"new": theta_controller(new_theta), "old": theta_controller(cfg.theta),
                    "kw2": "kw2", "kw2_twin": f"kw2:twin={twin_file}"}
     out = {}
     for name, plant in plants.items():
-        energy = dict.fromkeys(controllers, 0.0)
-        for wind in cfg.heldout_winds:
-            scenario = Scenario(wind, cfg.heldout_s, plant, seed=cfg.seed)
-            for c, spec in controllers.items():
-                energy[c] += float(scenario.run(spec).metrics["energy_elec_J"])
+        scenarios = [Scenario(wind, cfg.heldout_s, plant, seed=cfg.seed)
+                     for wind in cfg.heldout_winds]
+        energy = {c: row["energy_elec_J"]
+                  for c, row in heldout_energies(scenarios, controllers).items()}
         # a gain against 0 J (a wind below cut-in) is null, never an exception after the theta
         # was written (the report must not contradict the files)
         out[name] = {"energy_J": energy, "gain_vs_old": rel_diff(energy["new"], energy["old"]),

@@ -26,6 +26,7 @@ from controller.thetas import DATA_DIR, load_theta, shipped_stage
 from dbc.errors import SpecError
 from learner.campaigns import report_figures, report_markdown
 from learner.sim.evaluate import Case, evaluate
+from learner.sim.scores import vs_oracle
 
 BASELINES = ("mppt1", "mppt2", "kw2")
 PAPER = {"dryden_eff_rlmcmc": 0.89, "dryden_eff_mppt": 0.78,
@@ -189,7 +190,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
         row = {k: m[k] for k in ("energy_star_J", "energy_aero_J", "energy_elec_J",
                                  "efficiency_aero", "efficiency_elec")}
         if ok(o1):
-            row["ratio_elec_to_oracle"] = m["energy_elec_J"] / o1["energy_elec_J"]
+            row["ratio_elec_to_oracle"] = vs_oracle(m, o1, with_ke=False)
             row["ratio_aero_to_oracle"] = m["energy_aero_J"] / o1["energy_aero_J"]
         dry[c] = row
     results["dryden_paper_wind"] = dry
@@ -242,7 +243,7 @@ def reproduce(out: Path, quick: bool = False, theta_dir: Path | None = None,
         held_rows[w] = {c: {"efficiency_elec": m["efficiency_elec"],
                             "efficiency_aero": m["efficiency_aero"],
                             "ratio_elec_to_kw2": m["energy_elec_J"] / k,
-                            **({"ratio_elec_to_oracle": m["energy_elec_J"] / o["energy_elec_J"]}
+                            **({"ratio_elec_to_oracle": vs_oracle(m, o, with_ke=False)}
                                if ok(o) else {})}
                         for c, m in row.items() if ok(m)}
     summary = {}

@@ -43,6 +43,7 @@ from learner.mh.train import (
 )
 from learner.relearn.relearn_files import check_writable, run_summary, write_atomic, write_report
 from learner.sim.reward import RewardSettings, RolloutTarget
+from learner.sim.scores import energy_J
 from learner.twin.identify import identify
 from learner.twin.twin import PINNED_SE, Twin
 from plant_emulator.params import PlantParams
@@ -81,6 +82,15 @@ class RelearnConfig:
     progress: bool = True
     command: str = ""
 
+    def __post_init__(self) -> None:
+        """SpecError (naming the field) for a setting out of its range (check_relearn_settings)
+        or ``plant`` without ``twin`` nominal."""
+        check_relearn_settings(self.window_s, self.iterations, self.chains, self.max_windows,
+                               self.step, self.q)
+        if self.plant and self.twin != "nominal":
+            raise SpecError("`plant` sets the learner's model only with `twin` nominal (the twin "
+                            f"'{self.twin}' is the model otherwise)")
+
     @property
     def report_dir(self) -> Path:
         out = Path(self.out)
@@ -93,19 +103,21 @@ class RelearnConfig:
         return None if self.twin == "nominal" else out.with_name(out.stem + TWIN_SUFFIX)
 
 
-def _check(cfg: RelearnConfig) -> None:
-    check_mh_settings(cfg.iterations, cfg.chains, cfg.step)
-    if cfg.q is not None and not cfg.q > 0:
-        raise SpecError("`q` must be > 0")
-    if not (np.isfinite(cfg.window_s) and cfg.window_s >= MIN_WINDOW_S):
+def check_relearn_settings(window_s: float, iterations: int, chains: int,
+                           max_windows: int | None, step: float | None = None,
+                           q: float | None = None) -> None:
+    """The ranges of a relearning's settings, the one rule of RelearnConfig and of the jobs that
+    relearn per round or turbine (bench/field, bench/fleet): SpecError naming the field."""
+    check_mh_settings(iterations, chains, step, q)
+    if not (np.isfinite(window_s) and window_s >= MIN_WINDOW_S):
         raise SpecError(f"`window_s` must be >= {MIN_WINDOW_S:g} s of simulated time")
-    if abs(cfg.window_s / DT_TICK_S - round(cfg.window_s / DT_TICK_S)) > 1e-6:
+    if abs(window_s / DT_TICK_S - round(window_s / DT_TICK_S)) > 1e-6:
         raise SpecError("`window_s` must be a whole number of 10 ms control ticks")
-    if cfg.max_windows is not None and cfg.max_windows < 1:
+    if max_windows is not None and max_windows < 1:
         raise SpecError("`max_windows` must be >= 1")
-    if cfg.plant and cfg.twin != "nominal":
-        raise SpecError("`plant` sets the learner's model only with `twin` nominal (the twin "
-                        f"'{cfg.twin}' is the model otherwise)")
+
+
+def _check_outputs(cfg: RelearnConfig) -> None:
     outputs = [(Path(cfg.out), "`out`"), (cfg.report_dir / "report.json", "`report`")]
     if cfg.twin_out is not None:
         outputs.append((cfg.twin_out, "the twin beside `out`"))
@@ -166,7 +178,7 @@ def _per_window(target: RolloutTarget, theta: np.ndarray, seeds: tuple[int, ...]
     log_j, energy = [], []
     for s in seeds:
         log_j.append(target.evaluate_each(theta, [s] * n))
-        energy.append([m["energy_elec_J"] + m["ke_end_J"] - ke0
+        energy.append([energy_J(m, True, ke0)
                        for m, ke0 in zip(target.last_metrics, target.ke_start_J)])
     return np.mean(log_j, axis=0), np.mean(energy, axis=0)
 
@@ -196,7 +208,7 @@ def _guard(target: RolloutTarget, theta0: np.ndarray, candidate: np.ndarray
 def relearn(cfg: RelearnConfig) -> dict:
     """Relearn theta on the windows of cfg.logs; write OUT and the report; return the report."""
 
-    _check(cfg)
+    _check_outputs(cfg)
     theta0, doc0, parent = load_input_theta(cfg.theta)
     version0 = int(doc0.get("version", 0))
     version = version0 + 1
