@@ -12,14 +12,13 @@ import re
 import shutil
 import signal
 import sys
-import tempfile
 from collections.abc import Iterable, Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 from bench.commands.output_lock import locked
-from dbc.errors import SpecError
+from dbc.errors import SpecError, output_problem
 from plant_emulator.params import PlantParams, check_seed
 
 
@@ -108,48 +107,14 @@ def spec_files(*specs: str | None) -> list[str]:
     return files
 
 
-def _problem(exc: OSError) -> str:
-    return (exc.strerror or str(exc)).lower()
-
-
-def _nearest_existing(path: Path) -> Path:
-    while not os.path.lexists(path) and path != path.parent:
-        path = path.parent
-    return path
-
-
-def _probe_dir(option: str, shown: str | Path, folder: Path) -> None:
-    """SpecError unless a file can be created in ``folder`` (created and removed at once)."""
-    try:
-        fd, name = tempfile.mkstemp(prefix=".bench-write-test-", dir=folder)
-    except OSError as exc:
-        raise SpecError(f"{option} {shown}: cannot write in {folder} ({_problem(exc)})") from None
-    os.close(fd)
-    os.unlink(name)
-
-
 def _check_one(out: Output) -> None:
     path = Path(out.path)
-    shown = out.path
-    if out.kind == "file":
-        if out.suffixes and path.suffix.lower() not in out.suffixes:
-            ext = f"unknown extension '{path.suffix}'" if path.suffix else "no extension"
-            raise SpecError(f"{out.option} {shown}: {ext} (use {' or '.join(out.suffixes)})")
-        if path.is_dir():
-            raise SpecError(f"{out.option} {shown}: is a directory")
-        if path.exists() and not path.is_file():
-            raise SpecError(f"{out.option} {shown}: not a regular file")
-    elif path.exists() and not path.is_dir():
-        raise SpecError(f"{out.option} {shown}: exists and is not a directory")
-    folder = _nearest_existing(path if out.kind == "dir" else path.parent)
-    if not folder.is_dir():
-        raise SpecError(f"{out.option} {shown}: {folder} is not a directory")
-    _probe_dir(out.option, shown, folder)
-    if out.kind == "file" and path.exists():
-        try:  # opened for writing and closed at once: the file is not changed
-            os.close(os.open(path, os.O_WRONLY | os.O_APPEND))
-        except OSError as exc:
-            raise SpecError(f"{out.option} {shown}: cannot write it ({_problem(exc)})") from None
+    if out.kind == "file" and out.suffixes and path.suffix.lower() not in out.suffixes:
+        ext = f"unknown extension '{path.suffix}'" if path.suffix else "no extension"
+        raise SpecError(f"{out.option} {out.path}: {ext} (use {' or '.join(out.suffixes)})")
+    problem = output_problem(path, out.kind)  # the one writability rule (dbc/errors.py)
+    if problem:
+        raise SpecError(f"{out.option} {out.path}: {problem}")
 
 
 def check_outputs(outputs: Iterable[Output], inputs: Iterable[str | Path] = ()) -> None:
@@ -234,7 +199,8 @@ FLAGS = {"iterations": "--iterations", "chains": "--chains", "step": "--step", "
          "heldout_wind": "--heldout-wind", "heldout_winds": "--heldout-wind",
          "episodes": "--episodes", "episode_s": "--episode-seconds", "tau": "--tau",
          "noise_min": "--noise-min", "n_steps": "--n-steps", "cut_in_rad_s": "--cut-in",
-         "cut_full_rad_s": "--cut-full"}
+         "cut_full_rad_s": "--cut-full", "count_ke": "--count-ke", "reward": "--reward",
+         "inputs": "--inputs"}
 
 
 def with_flags(message: str) -> str:

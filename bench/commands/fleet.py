@@ -19,14 +19,22 @@ import argparse
 from bench.commands.common import Output, positive_int, positive_number, seed_number, writing
 from bench.commands.engines import engine_from_args
 from bench.commands.extras import needs_extra
-from bench.commands.options import SettingsDefault, add_engine_args, add_relearn_args
+from bench.commands.options import (
+    SettingsDefault,
+    add_engine_args,
+    add_relearn_args,
+    show_default,
+)
 
 REPORT_FILES = ("report.md", "report.json", "fleet.png")
 
 
+FLEET_SETTINGS = "bench.fleet.fleet:FleetConfig"
+
+
 def _fleet_default(field: str) -> SettingsDefault:
     """The default of FleetConfig's ``field`` (read when used: bench/fleet imports learner)."""
-    return SettingsDefault("bench.fleet.fleet:FleetConfig", field)
+    return SettingsDefault(FLEET_SETTINGS, field)
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -50,9 +58,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     rel.add_argument("--out", required=True, metavar="OUT", help="report folder")
     rel.add_argument("--theta", default=_fleet_default("theta"), metavar="IN.json|rlmcmc",
                      help="the theta the turbines run (default %(default)s)")
-    winds = rel.add_argument("--heldout-wind", action="append", default=None, metavar="SPEC",
-                             help="a held-out wind (repeatable; default %(settings)s)")
-    winds.settings = _fleet_default("heldout_winds")  # (append: its default must stay None)
+    show_default(rel.add_argument("--heldout-wind", action="append", default=None,
+                                  metavar="SPEC",
+                                  help="a held-out wind (repeatable; default %(settings)s)"),
+                 FLEET_SETTINGS, "heldout_winds")
     rel.add_argument("--heldout-duration", type=positive_number("s"),
                      default=_fleet_default("heldout_s"), metavar="S",
                      help="held-out simulated seconds (%(default)s)")

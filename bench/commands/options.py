@@ -91,6 +91,13 @@ class SettingsDefault:
         return f"{value:g}" if isinstance(value, float) else str(value)
 
 
+def show_default(action: argparse.Action, where: str, field: str) -> argparse.Action:
+    """Let ``action``'s help show a settings default as ``%(settings)s`` while its own default
+    stays None (an option whose absence the verb must see, or an ``append`` one)."""
+    action.settings = SettingsDefault(where, field)  # type: ignore[attr-defined]
+    return action
+
+
 def settle(args: argparse.Namespace) -> argparse.Namespace:
     """``args`` with every option left at a :class:`SettingsDefault` set to the settings' value."""
     for name, value in vars(args).items():

@@ -17,11 +17,21 @@ import argparse
 
 from bench.commands.common import Output, positive_int, seed_number, writing
 from bench.commands.engines import engine_from_args
-from bench.commands.options import add_engine_args, add_relearn_args
+from bench.commands.options import (
+    RELEARN_SETTINGS,
+    SettingsDefault,
+    add_engine_args,
+    add_relearn_args,
+)
 
 REPORT_FILES = ("report.json", "chains.npz", "trace.png", "windows.png")  # learner/relearn/relearn.py
 REASONS = {"missing_ticks": "missing ticks", "safe_law_ticks": "safe law",
            "protection_ticks": "protection", "fault_latched": "a fault latched"}
+
+
+def _default(field: str) -> SettingsDefault:
+    """The default of RelearnConfig's ``field`` (read when used: it lives in learner/)."""
+    return SettingsDefault(RELEARN_SETTINGS, field)
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -34,25 +44,28 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                    help="the running theta: a theta file, or rlmcmc (the shipped one)")
     p.add_argument("--out", required=True, metavar="OUT.json", help="the new theta file")
     add_relearn_args(p)
-    p.add_argument("--seed", type=seed_number, default=1)
-    p.add_argument("--reward", choices=["energy", "paper"], default="energy",
-                   help="energy (default, the shipped thetas' reward) or paper")
+    p.add_argument("--seed", type=seed_number, default=_default("seed"),
+                   help="the chains' seed (default %(default)s)")
+    p.add_argument("--reward", choices=["energy", "paper"], default=_default("reward"),
+                   help="energy (the shipped thetas' reward) or paper (default %(default)s)")
     p.add_argument("--q", type=float, default=None,
                    help="reward weight (default 2000 energy, 1e5 paper)")
-    p.add_argument("--step", type=float, default=0.5,
-                   help="proposal sd per parameter (default 0.5, as stage 3)")
+    p.add_argument("--step", type=float, default=_default("step"),
+                   help="proposal sd per parameter (default %(default)s, as stage 3)")
     p.add_argument("--adaptive", action="store_true",
                    help="Robbins-Monro proposal scaling to 0.234 acceptance (not the paper's)")
     p.add_argument("--noise", choices=["on", "off"], default="on",
                    help="sensor noise in the training rollouts (default on)")
-    p.add_argument("--twin", default="identify", metavar="identify|nominal|TWIN.json",
+    p.add_argument("--twin", default=_default("twin"), metavar="identify|nominal|TWIN.json",
                    help="the plant the learner rolls out: identify the twin from the logs "
                         "(default), the nominal model, or a saved twin file")
     p.add_argument("--plant", default="", metavar="K=V,...",
                    help="with --twin nominal: the learner's plant model (default nominal; "
                         "never read from the logs)")
-    p.add_argument("--smoothing", choices=["spectral", "wiener", "none"], default="spectral",
-                   help="how the anemometer noise is removed from the logged wind")
+    p.add_argument("--smoothing", choices=["spectral", "wiener", "none"],
+                   default=_default("smoothing"),
+                   help="how the anemometer noise is removed from the logged wind (default "
+                        "%(default)s)")
     p.add_argument("--report", default=None, metavar="DIR",
                    help="report directory (default OUT without .json + .report)")
     p.add_argument("--allow-evaluation-winds", action="store_true",

@@ -26,15 +26,17 @@ from bench.commands.common import (
 )
 from bench.commands.engines import engine_from_args
 from bench.commands.extras import needs_extra
-from bench.commands.options import add_engine_args
+from bench.commands.options import add_engine_args, show_default
 
 STAGE_FILES = ("theta_S{k}.json", "chains_S{k}.npz", "diagnostics_S{k}.json", "trace_S{k}.png")
 STAGES_ALL = (1, 2, 3)  # --stage all: the paper's stages and site adaptation
 DDPG_FILES = ("ddpg_actor.json", "ddpg_training.json")
 ALGOS = ("rlmcmc", "ddpg")
 # options of the RL-MCMC stages only (None unless given): refused with --algo ddpg
-RLMCMC_ONLY = ("stage", "iterations", "policy", "q", "step", "wind", "duration", "init",
-               "processes")
+RLMCMC_ONLY = ("stage", "iterations", "chains", "policy", "q", "step", "wind", "duration",
+               "init", "processes")
+DDPG_SETTINGS = "learner.ddpg.settings:DdpgConfig"      # torch-free: --help needs no rl extra
+TRAIN_SETTINGS = "learner.mh.train_stages:TrainPlan"
 
 
 def add_subparser(subparsers) -> None:
@@ -46,18 +48,21 @@ def add_subparser(subparsers) -> None:
                    help="rlmcmc (default): the MH stages; ddpg: the paper's DDPG baseline")
     p.add_argument("--stage", choices=["1", "2", "3", "4", "all"], default=None,
                    help="RL-MCMC stage(s), required with --algo rlmcmc")
+    ddpg = {"episodes": "episodes", "episode_seconds": "episode_s", "noise_min": "noise_min",
+            "tau": "tau", "cut_in": "cut_in_rad_s", "n_steps": "n_steps"}
     p.add_argument("--episodes", type=positive_int, default=None,
-                   help="--algo ddpg: training episodes (default 300, the paper's)")
+                   help="--algo ddpg: training episodes (default %(settings)s, the paper's)")
     p.add_argument("--episode-seconds", type=positive_seconds, default=None,
-                   help="--algo ddpg: episode length [s] (default 10)")
+                   help="--algo ddpg: episode length [s] (default %(settings)s)")
     p.add_argument("--noise-min", type=float, default=None,
                    help="--algo ddpg: floor of the decaying OU sigma (MATLAB's VarianceMin, "
-                        "default 0)")
+                        "default %(settings)s)")
     p.add_argument("--tau", type=float, default=None,
-                   help="--algo ddpg: target smoothing factor (default 1e-3, MATLAB's)")
+                   help="--algo ddpg: target smoothing factor (default %(settings)s, MATLAB's)")
     p.add_argument("--cut-in", type=float, default=None, metavar="W",
                    help="--algo ddpg: I_L_ref = 0 below this measured omega_r [rad/s], in "
-                        "training and in the actor (default 5, mppt1's guard; 0: none)")
+                        "training and in the actor (default %(settings)s, mppt1's guard; 0: "
+                        "none)")
     p.add_argument("--cut-full", type=float, default=None, metavar="W",
                    help="--algo ddpg: the end of the guard's soft start [rad/s]: from --cut-in "
                         "to W the actor's current is scaled by (omega_r - cut_in) / (W - cut_in) "
@@ -66,13 +71,22 @@ def add_subparser(subparsers) -> None:
                    help="--algo ddpg: the actor's inputs, the RBFNN's six (default) or four "
                         "(without I_L and V_L)")
     p.add_argument("--n-steps", type=positive_int, default=None,
-                   help="--algo ddpg: n-step returns of the critic's target (default 1)")
+                   help="--algo ddpg: n-step returns of the critic's target (default "
+                        "%(settings)s)")
+    for action in p._actions:  # (None: the options of the other algorithm are refused)
+        if action.dest in ddpg:
+            show_default(action, DDPG_SETTINGS, ddpg[action.dest])
     p.add_argument("--count-ke", action="store_true",
                    help="--algo ddpg, energy reward: count the rotor's kinetic energy change too")
     p.add_argument("--iterations", type=int, default=None,
                    help="MH iterations per chain (default 400 for S1/S2, 300 for S3/S4)")
-    p.add_argument("--chains", type=int, default=2, help="parallel chains (default 2)")
-    p.add_argument("--seed", type=seed_number, default=1)
+    # None unless given (TrainPlan's, DdpgConfig's default): settling them at parse time would
+    # import learner/ before `--algo ddpg` can say the rl extra is missing
+    show_default(p.add_argument("--chains", type=int, default=None,
+                                help="parallel chains (default %(settings)s)"),
+                 TRAIN_SETTINGS, "chains")
+    show_default(p.add_argument("--seed", type=seed_number, default=None,
+                                help="(default %(settings)s)"), TRAIN_SETTINGS, "seed")
     p.add_argument("--out", default="out/train", help="output directory (default out/train)")
     p.add_argument("--policy", choices=["paper", "rich"], default=None,
                    help="paper: 12 parameters; rich: a weight per node and input (42); default "
@@ -122,48 +136,30 @@ def run_ddpg(args) -> int:
     import shutil
     from pathlib import Path
 
-    from controller.ddpg.actor import CUT_IN_MAX, SHIPPED_ACTOR
+    from controller.ddpg.actor import SHIPPED_ACTOR
     from dbc.errors import SpecError
 
     given = [n for n in RLMCMC_ONLY if getattr(args, n) is not None]
-    given += ["chains"] * (args.chains != 2) + ["adaptive"] * args.adaptive
+    given += ["adaptive"] * args.adaptive
     given += ["rehearse"] * args.rehearse + ["noise"] * (args.noise != "on")
     given += ["engine"] * (args.engine != "local") + ["ray_address"] * bool(args.ray_address)
     if given:
         raise SpecError(f"--{given[0].replace('_', '-')} is an option of --algo rlmcmc, not ddpg")
     with needs_extra("rl", "--algo ddpg"):
         from learner.ddpg.ddpg import DdpgConfig, train_ddpg
+    args.seed = DdpgConfig.seed if args.seed is None else args.seed
 
     out = Path(args.out)
     outputs = [Output("--out", out, "dir", writes=DDPG_FILES)]
     if args.ship:
         outputs.append(Output("--ship", SHIPPED_ACTOR.parent, "dir", writes=DDPG_FILES[:1]))
-    if args.count_ke and args.reward == "paper":
-        raise SpecError("--count-ke is an option of the energy reward")
+    given = {"episodes": args.episodes, "episode_s": args.episode_seconds,
+             "noise_min": args.noise_min, "tau": args.tau, "n_steps": args.n_steps,
+             "inputs": args.inputs, "cut_in_rad_s": args.cut_in, "cut_full_rad_s": args.cut_full}
+    # bad settings: SpecError naming the field (DdpgConfig's checks; the CLI writes the flag)
     cfg = DdpgConfig(seed=args.seed, reward=args.reward or "energy", count_ke=args.count_ke,
-                     progress=not args.no_progress, command="bench train " + _ddpg_argv(args))
-    cfg.episodes = args.episodes or cfg.episodes
-    cfg.episode_s = args.episode_seconds or cfg.episode_s
-    if args.noise_min is not None:
-        if not 0.0 <= args.noise_min <= cfg.noise_sigma:
-            raise SpecError(f"--noise-min must be within 0 .. {cfg.noise_sigma:g}")
-        cfg.noise_min = args.noise_min
-    if args.tau is not None:
-        if not 0.0 < args.tau <= 1.0:
-            raise SpecError(f"--tau must be within 0 .. 1, got {args.tau:g}")
-        cfg.tau = args.tau
-    cfg.n_steps = args.n_steps or cfg.n_steps
-    cfg.inputs = args.inputs or cfg.inputs
-    if args.cut_in is not None:
-        if not 0.0 <= args.cut_in <= CUT_IN_MAX:
-            raise SpecError(f"--cut-in must be within 0 .. {CUT_IN_MAX:g} rad/s, "
-                            f"got {args.cut_in:g}")
-        cfg.cut_in_rad_s = args.cut_in
-    if args.cut_full is not None:
-        if not cfg.cut_in_rad_s <= args.cut_full <= CUT_IN_MAX:
-            raise SpecError(f"--cut-full must be within the cut-in ({cfg.cut_in_rad_s:g}) .. "
-                            f"{CUT_IN_MAX:g} rad/s, got {args.cut_full:g}")
-        cfg.cut_full_rad_s = args.cut_full
+                     progress=not args.no_progress, command="bench train " + _ddpg_argv(args),
+                     **{k: v for k, v in given.items() if v is not None})
     with writing(outputs):
         doc = train_ddpg(cfg, out)
         if args.ship:
@@ -206,12 +202,20 @@ def run_rlmcmc(args) -> int:
 
     from controller.thetas import DATA_DIR, load_theta
     from learner.engine.engine import using
-    from learner.mh.train import check_mh_settings
     from learner.mh.train_stages import IMITATION_FILES, TrainPlan, train_stages
 
-    check_mh_settings(args.iterations, args.chains, args.step, args.q)
+    for name in ("chains", "seed"):  # the settings' defaults unless given
+        if getattr(args, name) is None:
+            setattr(args, name, getattr(TrainPlan, name))
     out = Path(args.out)
     stages = STAGES_ALL if args.stage == "all" else (int(args.stage),)
+    # bad MH settings: SpecError naming the field (TrainPlan's checks; the CLI writes the flag)
+    plan = TrainPlan(stages, out, iterations=args.iterations, chains=args.chains,
+                     seed=args.seed, policy=args.policy, reward=args.reward, q=args.q,
+                     step=args.step, adaptive=args.adaptive, rehearse=args.rehearse,
+                     winds=args.wind, duration_s=args.duration, noise=args.noise == "on",
+                     processes=args.processes, progress=not args.no_progress,
+                     command="bench train " + _argv_of(args), init=args.init, ship=args.ship)
     if args.init:
         load_theta(args.init)
     check_rollouts(stages, args)
@@ -221,12 +225,6 @@ def run_rlmcmc(args) -> int:
     outputs = [Output("--out", out, "dir", writes=names)]
     if args.ship:
         outputs.append(Output("--ship", DATA_DIR, "dir", writes=thetas))
-    plan = TrainPlan(stages, out, iterations=args.iterations, chains=args.chains,
-                     seed=args.seed, policy=args.policy, reward=args.reward, q=args.q,
-                     step=args.step, adaptive=args.adaptive, rehearse=args.rehearse,
-                     winds=args.wind, duration_s=args.duration, noise=args.noise == "on",
-                     processes=args.processes, progress=not args.no_progress,
-                     command="bench train " + _argv_of(args), init=args.init, ship=args.ship)
     with writing(outputs, [args.init, *spec_files(*(args.wind or []))]), \
             engine_from_args(args, args.processes) as engine, using(engine):
         for done in train_stages(plan):

@@ -16,7 +16,7 @@ import platform
 import sys
 import time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import gymnasium
@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from controller.ddpg.actor import ACTOR_POLICY, OBS_OFFSET, OBS_SCALE, layers_policy
 from learner.ddpg.gym_env import ENV_ID, VAWTEnv
+from learner.ddpg.settings import VALIDATION_S, VALIDATION_WINDS, DdpgConfig
 from learner.sim.simulator import Scenario
 from plant_emulator.plant import NumericalFailure
 
@@ -35,49 +36,9 @@ from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise  # noqa: E402
 from stable_baselines3.common.utils import update_learning_rate  # noqa: E402
 
-# validation (model selection): training-seed winds (>= 1000) of the evaluation's kind, long
-# enough that a start-up from 1 rad/s which stalls at the cut-in shows (docs/ddpg.md)
-VALIDATION_WINDS = tuple(f"dryden:seed={s}" for s in range(1500, 1508)) + (
-    "kaimal:mean=7,ti=0.25,seed=1508", "kaimal:mean=8,ti=0.35,seed=1509",
-    "kaimal:mean=6.5,ti=0.3,seed=1510")
-VALIDATION_S = 300.0
 VALIDATION_NOISE_SEED = 101
 VALIDATION_REFERENCE = "mppt1"
 _REFERENCE: dict = {}
-
-
-@dataclass
-class DdpgConfig:
-    """One DDPG training campaign; the paper's values by default (docs/ddpg.md)."""
-
-    episodes: int = 300
-    episode_s: float = 10.0
-    omega0_range: tuple[float, float] | None = (1.0, 30.0)
-    seed: int = 1
-    reward: str = "energy"
-    count_ke: bool = False
-    actor_lr: float = 1e-3
-    critic_lr: float = 1e-4
-    gamma: float = 0.99
-    noise_sigma: float = 0.1
-    noise_decay: float = 1e-4
-    noise_min: float = 0.0
-    noise_theta: float = 0.15
-    batch_size: int = 64
-    buffer_size: int = 10_000
-    tau: float = 1e-3
-    learning_starts: int = 64
-    n_steps: int = 1
-    cut_in_rad_s: float = 5.0
-    cut_full_rad_s: float | None = None
-    inputs: str = "six"
-    net_arch: tuple[int, ...] = (64, 64)
-    eval_every: int = 10
-    validation_winds: tuple[str, ...] = VALIDATION_WINDS
-    validation_s: float = VALIDATION_S
-    progress: bool = True
-    command: str = ""
-    extra: dict = field(default_factory=dict)
 
 
 class PaperDDPG(DDPG):

@@ -23,7 +23,7 @@ import numpy as np
 from controller.thetas import DATA_DIR, load_theta
 from dbc.errors import SpecError
 from learner.mh.imitation import imitation_theta, law_figure
-from learner.mh.train import StageConfig, theta_s0, train_stage
+from learner.mh.train import StageConfig, check_mh_settings, theta_s0, train_stage
 from plant_emulator.params import PlantParams
 
 # (policy, reward, MH iterations, proposal sd) of each stage unless the plan gives them
@@ -39,8 +39,8 @@ class TrainPlan:
     stages: tuple[int, ...]
     out: Path
     iterations: int | None = None
-    chains: int = 2
-    seed: int = 1
+    chains: int = StageConfig.chains      # a stage's own defaults, read, not re-typed
+    seed: int = StageConfig.seed
     policy: str | None = None  # None: the stage's default (STAGE_DEFAULTS)
     reward: str | None = None
     q: float | None = None
@@ -55,6 +55,10 @@ class TrainPlan:
     command: str = ""
     init: str | None = None
     ship: bool = False
+
+    def __post_init__(self) -> None:
+        """SpecError naming the field for MH settings out of range (check_mh_settings)."""
+        check_mh_settings(self.iterations, self.chains, self.step, self.q)
 
 
 @dataclass(frozen=True)

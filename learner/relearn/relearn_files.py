@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dbc.errors import SpecError
+from dbc.errors import SpecError, output_problem
 from learner.logs.logwindows import DT_TICK_S, LoggedRun, RunWindows
 from learner.mh.diagnostics import trace_plot
 from learner.mh.mh import Chain
@@ -19,17 +19,11 @@ from learner.mh.train import save_chains
 
 
 def check_writable(path: Path, what: str) -> None:
-    """SpecError unless ``path`` can be created: not a directory, nearest existing ancestor a
-    writable directory."""
-    if path.is_dir():
-        raise SpecError(f"{what} {path}: is a directory")
-    parent = path.parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise SpecError(f"{what} {path}: {parent} is not a directory")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise SpecError(f"{what} {path}: {parent} is not writable")
+    """SpecError unless ``path`` can be written as a file (dbc.errors.output_problem, the one
+    rule bench's outputs follow too)."""
+    problem = output_problem(path, "file")
+    if problem:
+        raise SpecError(f"{what} {path}: {problem}")
 
 
 def write_atomic(path: Path, data: bytes) -> None:
