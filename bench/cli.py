@@ -7,13 +7,13 @@ import importlib
 import sys
 
 from bench.commands import VERBS
-from bench.commands.options import settle
 from bench.commands.common import (
     EXIT_TERMINATED,
     interrupt_status,
     sigterm_as_interrupt,
     with_flags,
 )
+from bench.commands.options import settle
 from dbc.errors import SpecError
 
 

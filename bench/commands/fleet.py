@@ -27,8 +27,6 @@ from bench.commands.options import (
 )
 
 REPORT_FILES = ("report.md", "report.json", "fleet.png")
-
-
 FLEET_SETTINGS = "bench.fleet.fleet:FleetConfig"
 
 
@@ -134,9 +132,8 @@ def run_relearn(args: argparse.Namespace) -> int:
     import json
     import shlex
     import sys
-    from pathlib import Path
-
     from dataclasses import replace
+    from pathlib import Path
 
     from bench.fleet.fleet import FleetConfig, relearn_fleet, turbine_folders
     from bench.fleet.fleet_report import judged_on, percent, write_report

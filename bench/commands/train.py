@@ -86,7 +86,8 @@ def add_subparser(subparsers) -> None:
                                 help="parallel chains (default %(settings)s)"),
                  TRAIN_SETTINGS, "chains")
     show_default(p.add_argument("--seed", type=seed_number, default=None,
-                                help="(default %(settings)s)"), TRAIN_SETTINGS, "seed")
+                                help="the chains' (or DDPG's) seed (default %(settings)s)"),
+                 TRAIN_SETTINGS, "seed")
     p.add_argument("--out", default="out/train", help="output directory (default out/train)")
     p.add_argument("--policy", choices=["paper", "rich"], default=None,
                    help="paper: 12 parameters; rich: a weight per node and input (42); default "
