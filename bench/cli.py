@@ -13,6 +13,7 @@ from bench.commands.common import (
     sigterm_as_interrupt,
     with_flags,
 )
+from bench.commands.options import settle
 from dbc.errors import SpecError
 
 
@@ -40,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = settle(build_parser().parse_args(argv))  # the settings' defaults (options.py)
     # SIGTERM (what `timeout` and CI runners send) stops a verb as Ctrl-C does; exit status 143
     with sigterm_as_interrupt():
         try:
