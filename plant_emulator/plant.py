@@ -30,6 +30,8 @@ from plant_emulator.kernels import (
     advance,
     measure,
 )
+from plant_emulator.fault_kernels import apply_sensor_faults, faulted_advance, load_fault, open_params
+from plant_emulator.faults import fault_draws, fault_table, parse_faults
 from plant_emulator.noise import NoiseStream
 from plant_emulator.params import P_J, PlantParams, check_seed
 from plant_emulator.winds.wind_checks import check_wind_samples
@@ -117,10 +119,12 @@ def metrics_from(acc: np.ndarray, state: np.ndarray, p_packed: np.ndarray, durat
 class Plant:
     """The turbine, PMSG, rectifier and load; one control period per :meth:`step`.
 
-    ``wind`` is U_w [m/s] sampled at the plant step for the whole run (length n*spc + 1).
+    ``wind`` is U_w [m/s] sampled at the plant step for the whole run (length n*spc + 1);
+    ``faults``: PlantFault objects or specs (plant_emulator/faults.py), checked against the run.
     """
 
-    def __init__(self, params: PlantParams, wind: np.ndarray, noise_seed: int = 0):
+    def __init__(self, params: PlantParams, wind: np.ndarray, noise_seed: int = 0,
+                 faults=(), signal_limits: np.ndarray | None = None):
         self.params = params
         self.p = params.pack()
         self.spc = params.steps_per_control
@@ -134,7 +138,22 @@ class Plant:
         self.acc = np.zeros(A_SIZE)
         self.tick = 0
         self._z = np.zeros(4)
+        self.set_faults(faults, signal_limits)
         self.reset()
+
+    def set_faults(self, faults, signal_limits: np.ndarray | None = None) -> None:
+        """The fault plan (see Plant); ``signal_limits`` (2, 4): the bus ranges of z."""
+        dt = self.params.dt_control_s
+        self.fault_plan = parse_faults(faults, self.n_ticks * dt)
+        self.fault_table = fault_table(self.fault_plan, dt)
+        self.fault_draws = fault_draws(self.fault_plan, self.n_ticks, self.noise.seed)
+        self.p_open = open_params(self.p)
+        lim = np.full((2, 4), np.inf) if signal_limits is None else signal_limits
+        self.fault_lo, self.fault_hi = np.array(lim[0], float), np.array(lim[1], float)
+        self._held = np.zeros(len(self.fault_plan))
+        self._last = np.zeros(4)
+        n = self.n_ticks if self.fault_plan else 0
+        self.rec = np.zeros((n, 3))  # per tick after its step: omega_r, protection, E_elec [J]
 
     def reset(self) -> np.ndarray:
         """Initial state (omega_r(0), I_L(0) of the parameters); returns the first measurement."""
@@ -143,6 +162,8 @@ class Plant:
         self.state[S_IL] = self.params.i_l0_a
         self.acc[:] = 0.0
         self.tick = 0
+        self._held[:] = 0.0
+        self._last[:] = 0.0
         return self.measure()
 
     @property
@@ -162,14 +183,24 @@ class Plant:
         u = self.wind[self.tick * self.spc]
         measure(self.state, u, self.noise_sd, self.noise.tick(self.tick), self.quant, self.p,
                 self._z)
+        if self.fault_plan:
+            apply_sensor_faults(self.fault_table, self.fault_draws, self.tick, self._z,
+                                self._held, self._last, self.quant, self.fault_lo, self.fault_hi)
         return self._z.copy()
 
     def step(self, i_ref_a: float) -> np.ndarray:
         """Hold I_L_ref [A] for one control period; return the next measurement."""
         if self.done:
             raise RuntimeError("the wind has ended: reset() the plant")
-        advance(self.state, self.acc, float(i_ref_a), self.wind, self.tick * self.spc, self.spc,
-                self.params.dt_plant_s, self.p)
+        if self.fault_plan:
+            e0 = self.acc[A_EELEC]
+            faulted_advance(self.state, self.acc, float(i_ref_a), self.wind, self.tick * self.spc,
+                            self.spc, self.params.dt_plant_s, self.p, self.p_open,
+                            load_fault(self.fault_table, self.tick))
+            self.rec[self.tick] = (self.state[S_OMEGA], self.state[S_PROT], self.acc[A_EELEC] - e0)
+        else:
+            advance(self.state, self.acc, float(i_ref_a), self.wind, self.tick * self.spc,
+                    self.spc, self.params.dt_plant_s, self.p)
         self.tick += 1
         return self.measure()
 

@@ -19,16 +19,31 @@ from controller.kernels import policy_step
 from controller.policies import Policy
 from controller.specs import ControllerSpec, parse_controller
 from dbc.errors import SpecError
+from plant_emulator.fault_kernels import (
+    apply_sensor_faults,
+    faulted_advance,
+    load_fault,
+    open_params,
+)
 from plant_emulator.kernels import (
+    A_EELEC,
     A_SIZE,
     S_IL,
     S_OMEGA,
+    S_PROT,
     S_SIZE,
     advance,
     aero_torque,
     load_voltage,
     measure,
     realised_current,
+)
+from plant_emulator.faults import (
+    fault_draws,
+    fault_report,
+    fault_table,
+    measurement_limits,
+    parse_faults,
 )
 from plant_emulator.noise import NoiseStream
 from plant_emulator.params import (
@@ -52,8 +67,11 @@ T_T, T_U, T_W, T_I, T_V, T_IREF, T_PA, T_PE, T_ZU, T_ZW, T_DU, T_DW, T_F, T_SIZE
 
 @njit(cache=True)
 def rollout_kernel(p, wind, spc, dt, n_ticks, noise_sd, draws, quant, i_quant, kind, prm, st,
-                   ex, ef, gains, n_gain, state, acc, trace) -> float:
+                   ex, ef, gains, n_gain, state, acc, trace, faults) -> float:
     """Run n_ticks control periods; trace has n_ticks rows, or 0 rows for no trace.
+
+    ``faults``: (table, draws, p_open, lo, hi, rec) of the plant faults, as the plant object
+    applies them (plant_emulator/fault_kernels.py); a table of 0 rows runs none.
 
     Returns the sum over ticks of (P_star - P_aero)^2 dt_ctrl [W^2 s] at the tick starts, the
     paper's reward state s_t = P_star - P_aero, so a learner needs no trace for it.
@@ -64,12 +82,18 @@ def rollout_kernel(p, wind, spc, dt, n_ticks, noise_sd, draws, quant, i_quant, k
     dt_ctrl = spc * dt
     k_star = p[P_RHO] * p[P_CPSTAR] * p[P_R] * p[P_LB]
     deficit = 0.0
+    table, fdraws, p_open, lo, hi, rec = faults
+    nf = table.shape[0]
+    held = np.zeros(nf)
+    last = np.zeros(4)
     for k in range(n_ticks):
         u = wind[k * spc]
         p_aero = aero_torque(state[S_OMEGA], u, p) * state[S_OMEGA]
         d = k_star * u * u * u - p_aero
         deficit += d * d * dt_ctrl
         measure(state, u, noise_sd, draws[k], quant, p, z)
+        if nf:
+            apply_sensor_faults(table, fdraws, k, z, held, last, quant, lo, hi)
         estimator_step(ex, ef, gains, n_gain, k, z, est)
         i_ref = policy_step(kind, prm, st, k, z, est)
         i_ref = round(i_ref / i_quant) * i_quant
@@ -90,7 +114,15 @@ def rollout_kernel(p, wind, spc, dt, n_ticks, noise_sd, draws, quant, i_quant, k
             trace[k, 10] = est[1]
             trace[k, 11] = est[5]
             trace[k, 12] = state[3]
-        advance(state, acc, i_ref, wind, k * spc, spc, dt, p)
+        if nf:
+            e0 = acc[A_EELEC]
+            faulted_advance(state, acc, i_ref, wind, k * spc, spc, dt, p, p_open,
+                            load_fault(table, k))
+            rec[k, 0] = state[S_OMEGA]
+            rec[k, 1] = state[S_PROT]
+            rec[k, 2] = acc[A_EELEC] - e0
+        else:
+            advance(state, acc, i_ref, wind, k * spc, spc, dt, p)
     return deficit
 
 
@@ -100,6 +132,7 @@ class RunResult:
 
     metrics: dict
     trace: np.ndarray | None = None
+    rec: np.ndarray | None = None  # faulted runs: per tick omega_r, protection, E_elec [J]
 
     def column(self, name: str) -> np.ndarray:
         assert self.trace is not None, "run with record=True"
@@ -148,11 +181,36 @@ class Scenario:
         spec = parse_controller(controller) if isinstance(controller, str) else controller
         return spec.bind(self.plant, self.u)
 
-    def run(self, controller: str | ControllerSpec | Policy, record: bool = False) -> RunResult:
+    def fault_inputs(self, faults=(), reference: bool = False) -> tuple:
+        """rollout_kernel's ``faults`` tuple for the plant faults (PlantFault or specs, checked
+        against the run; drop is a bus fault only: SpecError); ``reference``: no fault, but the
+        per-tick record kept (one inactive row), the no-fault run of the fault report."""
+        plan = parse_faults(faults, self.duration_s)
+        for f in plan:
+            if f.kind == "drop":
+                raise SpecError(f"fault {f.spec!r}: drop acts on the bus only (bench run), not "
+                                "offline")
+        dt = self.plant.dt_control_s
+        table = fault_table(plan, dt) if plan or not reference else np.zeros((1, 5))
+        lim = measurement_limits()
+        rec = np.zeros((self.n_ticks if len(table) else 0, 3))
+        return (table, fault_draws(plan, self.n_ticks, self.seed), open_params(self.p),
+                lim[0].copy(), lim[1].copy(), rec)
+
+    def reference_energies(self, controller) -> np.ndarray:
+        """Per-tick E_elec [J] of the run without faults (the fault report's no-fault power)."""
+        return self.run(controller, faults=self.fault_inputs(reference=True)).rec[:, 2]
+
+    def run(self, controller: str | ControllerSpec | Policy, record: bool = False,
+            faults=()) -> RunResult:
         """Roll the controller through the scenario; deterministic for the same inputs.
+        ``faults``: plant faults (PlantFault or specs, or a fault_inputs tuple); with any, the
+        metrics gain ``plant_faults`` (plant_emulator.faults.fault_report).
 
         NumericalFailure (a one-line SpecError) if any figure of the run is not finite or its
         energy balance does not close (plant_emulator.plant.check_finite)."""
+        inputs = faults if isinstance(faults, tuple) and len(faults) == 6 and isinstance(
+            faults[0], np.ndarray) else self.fault_inputs(faults)
         policy = self.bind(controller)
         est = self.estimator
         state = np.zeros(S_SIZE)
@@ -163,7 +221,7 @@ class Scenario:
         deficit = rollout_kernel(self.p, self.u, self.spc, self.dt, self.n_ticks, self.noise_sd, self.draws,
                        self.quant, self.plant.quant.i_ref_a, policy.kind, policy.prm,
                        policy.initial_state(), np.zeros((4, 3)), est.f, est.gains, est.n_gain,
-                       state, acc, trace)
+                       state, acc, trace, inputs)
         metrics = metrics_from(acc, state, self.p, self.n_ticks * self.plant.dt_control_s,
                                omega0_rad_s=self.plant.omega0_rad_s)
         if not np.isfinite(deficit):
@@ -171,4 +229,9 @@ class Scenario:
                                    "or plant outside the model's range?)")
         metrics["power_deficit_sq_W2s"] = deficit
         metrics["controller"] = policy.name
-        return RunResult(metrics, trace if record else None)
+        plan = parse_faults(faults) if inputs is not faults else ()
+        if plan:
+            metrics["plant_faults"] = fault_report(
+                plan, self.plant.dt_control_s, inputs[5][:, 0], inputs[5][:, 1], inputs[5][:, 2],
+                self.reference_energies(policy))
+        return RunResult(metrics, trace if record else None, inputs[5])
