@@ -32,6 +32,8 @@ from dbc.node import Node, wait_until
 from dbc.protocol import LOCKSTEP_TIMEOUT_S, SAFE_AFTER_TICKS
 from dbc.ticks import low16
 from plant_emulator import kernels
+from plant_emulator.fault_kernels import dropped
+from plant_emulator.faults import fault_report
 from plant_emulator.jit import cache_stats
 from plant_emulator.kernels import F_CMD_TIMEOUT
 from plant_emulator.params import PlantParams, kw2_gain
@@ -95,6 +97,7 @@ class PlantNode(Node):
         self.run_wall_s = 0.0
         self.safe = False
         self.controller_status: dict | None = None
+        self.fault_reference: np.ndarray | None = None  # per-tick E_elec of the no-fault run
         self._lim = {sig: signal_range(msg, sig) for msg, sig in (
             ("PlantMeasA", "U_w"), ("PlantMeasA", "Omega_r"), ("PlantMeasB", "I_L"),
             ("PlantMeasB", "V_L"))}
@@ -138,10 +141,13 @@ class PlantNode(Node):
     def _publish(self, z: np.ndarray, tick: int, mode: int) -> None:
         lim = self._lim
         t16 = low16(tick)
-        self.send("PlantMeasA", {"U_w": _clip(z[0], lim["U_w"]),
-                                 "Omega_r": _clip(z[1], lim["Omega_r"]), "MeasA_Tick16": t16})
-        self.send("PlantMeasB", {"I_L": _clip(z[2], lim["I_L"]), "V_L": _clip(z[3], lim["V_L"]),
-                                 "MeasB_Tick16": t16})
+        table = self.plant.fault_table  # a drop fault stops a frame for its ticks
+        if not (len(table) and dropped(table, tick, 0)):
+            self.send("PlantMeasA", {"U_w": _clip(z[0], lim["U_w"]),
+                                     "Omega_r": _clip(z[1], lim["Omega_r"]), "MeasA_Tick16": t16})
+        if not (len(table) and dropped(table, tick, 1)):
+            self.send("PlantMeasB", {"I_L": _clip(z[2], lim["I_L"]),
+                                     "V_L": _clip(z[3], lim["V_L"]), "MeasB_Tick16": t16})
         self._send_status(tick, mode)
 
     def _send_status(self, tick: int, mode: int) -> None:
@@ -319,7 +325,19 @@ class PlantNode(Node):
             "wake_late_ms": self.wake_late.summary_ms(),
             "controller_status": self.controller_status,
             **cache_stats(kernels),
+            **self._fault_report(),
         }
+
+    def _fault_report(self) -> dict:
+        """``plant_faults`` (plant_emulator.faults.fault_report) of a run with plant faults."""
+        plant = self.plant
+        if not plant.fault_plan:
+            return {}
+        n = plant.tick
+        ref = self.fault_reference
+        return {"plant_faults": fault_report(
+            plant.fault_plan, plant.params.dt_control_s, plant.rec[:n, 0], plant.rec[:n, 1],
+            plant.rec[:n, 2], None if ref is None else ref[:n])}
 
 
 class DurationHistogram:

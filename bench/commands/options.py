@@ -92,3 +92,11 @@ def add_engine_args(parser: argparse.ArgumentParser, workers: bool = True) -> No
         parser.add_argument("--workers", type=positive_int, default=None, metavar="N",
                             help="local: worker processes; ray: the embedded Ray's CPUs "
                                  "(default: this machine's CPUs)")
+
+
+def add_fault_arg(parser: argparse.ArgumentParser) -> None:
+    """--fault KIND:TARGET:T0:DURATION[:VALUE], repeatable (plant_emulator/faults.py)."""
+    parser.add_argument("--fault", action="append", default=[], metavar="KIND:TARGET:T0:DUR[:V]",
+                        help="insert a plant fault (repeatable): stuck|offset|gain|noise on "
+                             "U_w|Omega_r|I_L|V_L, drop on PlantMeasA|PlantMeasB (bench run "
+                             "only), open|short on load; docs/plant-model.md 'Fault insertion'")

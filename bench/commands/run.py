@@ -28,6 +28,7 @@ from bench.commands.common import (
 )
 from bench.commands.options import (
     add_bus_args,
+    add_fault_arg,
     add_key_file_arg,
     add_live_args,
     add_nodes_arg,
@@ -53,6 +54,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         f"command (default {LOCKSTEP_TIMEOUT_S:g}; raise it on slow machines)")
     add_key_file_arg(parser)
     add_live_args(parser)
+    add_fault_arg(parser)
     parser.set_defaults(func=run)
 
 
@@ -64,13 +66,15 @@ def run(args: argparse.Namespace) -> int:
     from bench.orchestration.spec import BenchSpec
     from dbc.auth import controller_key_file
     from dbc.bus import resolve_bus
+    from plant_emulator.faults import parse_faults
 
     live = (None if args.live is None  # a bad address or a port in use: one line, exit 2
             else listen_address(args.live, args.live_allow_remote, "run"))
     bus = resolve_bus(args.interface, args.channel)
     key_file = controller_key_file(args.key_file)  # a bad key file: one line, exit 2
     spec = BenchSpec(args.wind, args.controller, args.duration, args.plant, args.noise, args.seed,
-                     args.mode, lockstep_timeout_s=args.lockstep_timeout, key_file=key_file)
+                     args.mode, lockstep_timeout_s=args.lockstep_timeout, key_file=key_file,
+                     plant_faults=tuple(f.spec for f in parse_faults(args.fault, args.duration)))
     threads = bus.node_threads(args.nodes)
     if threads:  # bad specs: one line, exit 2, before any node starts
         from bench.orchestration.nodes import run_scenario

@@ -13,7 +13,7 @@ from bench.commands.common import (
     spec_files,
     writing,
 )
-from bench.commands.options import add_scenario_args
+from bench.commands.options import add_fault_arg, add_scenario_args
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -22,6 +22,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_scenario_args(parser, duration_default=150.0)
     parser.add_argument("--plot", metavar="FILE.png",
                         help="time-response figure (.png, .svg or .pdf)")
+    add_fault_arg(parser)
     parser.set_defaults(func=run)
 
 
@@ -34,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
         plant = plant_from_args(args)
         parse_controller(args.controller)
         scenario = Scenario(args.wind, args.duration, plant, seed=args.seed)
-        result = scenario.run(args.controller, record=bool(args.plot))
+        scenario.fault_inputs(args.fault)  # bad faults: one line, before the run
+        result = scenario.run(args.controller, record=bool(args.plot), faults=args.fault)
         metrics = dict(result.metrics, wind=args.wind, seed=args.seed, noise=args.noise)
         if args.plot:
             from bench.plots import time_response

@@ -16,6 +16,7 @@ from bench.orchestration.probe import probe_bus
 from bench.orchestration.spec import BenchSpec, Fault
 from dbc.bus import BusConfig
 from dbc.errors import SpecError
+from plant_emulator.faults import parse_faults
 
 
 def supervise(supervisor: type, spec: BenchSpec, bus: BusConfig, faults: list[Fault] | None = None,
@@ -29,6 +30,10 @@ def supervise(supervisor: type, spec: BenchSpec, bus: BusConfig, faults: list[Fa
                 "project_version": __version__,
                 "duration_s": spec.duration_s, "plant": spec.plant, "noise": spec.noise,
                 "mode": spec.mode, "bus": bus.describe()}
+    if spec.plant_faults:  # the recorder's /faults channel (bench/recorder/fault_channel.py)
+        dt = spec.plant_params().dt_control_s
+        metadata["plant_faults"] = [f.plan(dt) for f in parse_faults(spec.plant_faults,
+                                                                     spec.duration_s)]
     t0 = time.perf_counter()
     probe_bus(bus)  # a bus that does not open: one line, before any node starts
     sup = supervisor(spec, bus, log, metadata, tick_hook, scenario)
@@ -96,6 +101,7 @@ def bench_result(spec: BenchSpec, plant_rep: dict, others: list[dict], wall_tota
                     if plant_rep["run_wall_s"] else None),
         "bus": bus_json,
         "interrupted": interrupted,
+        **({"plant_faults": plant_rep["plant_faults"]} if "plant_faults" in plant_rep else {}),
         "nodes": [plant_rep | {"metrics": None}] + others,
     })
     return out

@@ -31,6 +31,7 @@ class BenchSpec:
     lockstep_timeout_s: float = LOCKSTEP_TIMEOUT_S
     safe_wait_s: float = 0.01
     key_file: str | None = None  # the controller's parameter key file (dbc/auth.py); None: no key
+    plant_faults: tuple[str, ...] = ()  # `--fault` specs (plant_emulator/faults.py), not Fault
 
     def plant_params(self) -> PlantParams:
         return PlantParams.from_knobs(self.plant, noise=self.noise == "on")

@@ -28,6 +28,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType, Writer
 
 from bench import __version__
+from bench.recorder.fault_channel import FaultChannel
 from bench.recorder.recorder_stats import RecorderStats
 from dbc.mcap_format import (
     RAW_SCHEMA_NAME,
@@ -158,6 +159,7 @@ class McapRecorder:
         self._message_schemas = {m.name: json.dumps(message_schema(m)).encode() for m in db.messages}
         self._writer: Writer | None = None
         self._file: _UnbufferedFile | None = None
+        self.faults = FaultChannel(self.metadata.get("plant_faults"))  # the /faults channel
         self._open(self.path)
 
     # -- files -------------------------------------------------------------------------------------
@@ -220,6 +222,7 @@ class McapRecorder:
                 metadata={"frame_id": f"0x{m.frame_id:X}", "is_extended": str(bool(m.is_extended_frame)).lower(),
                           "length": str(m.length), "cycle_time_ms": str(m.cycle_time or "")},
             )
+        self._fault_channel = self.faults.register(writer, MessageEncoding.JSON)
         self._writer = writer
         self._file_first_ns: int | None = None
         self._chunk_first_ns: int | None = None
@@ -306,6 +309,9 @@ class McapRecorder:
             if decoded is not None:
                 name, values = decoded
                 self._add(self._channels[name], ns, values)
+                if name == "PlantStatus" and self.faults.plan:
+                    for event in self.faults.events(values["Tick"]):
+                        self._add(self._fault_channel, ns, event)
                 self.stats.decoded += 1
                 self._file_stats["decoded"] += 1
                 self._check_chunk()
