@@ -31,7 +31,7 @@ from plant_emulator.kernels import (
     measure,
 )
 from plant_emulator.fault_kernels import apply_sensor_faults, faulted_advance, load_fault, open_params
-from plant_emulator.faults import fault_draws, fault_table, parse_faults
+from plant_emulator.faults import fault_draws, fault_table, measurement_limits, parse_faults
 from plant_emulator.noise import NoiseStream
 from plant_emulator.params import P_J, PlantParams, check_seed
 from plant_emulator.winds.wind_checks import check_wind_samples
@@ -142,13 +142,13 @@ class Plant:
         self.reset()
 
     def set_faults(self, faults, signal_limits: np.ndarray | None = None) -> None:
-        """The fault plan (see Plant); ``signal_limits`` (2, 4): the bus ranges of z."""
+        """The fault plan (see Plant); ``signal_limits`` (2, 4): where z saturates (the DBC's)."""
         dt = self.params.dt_control_s
         self.fault_plan = parse_faults(faults, self.n_ticks * dt)
         self.fault_table = fault_table(self.fault_plan, dt)
         self.fault_draws = fault_draws(self.fault_plan, self.n_ticks, self.noise.seed)
         self.p_open = open_params(self.p)
-        lim = np.full((2, 4), np.inf) if signal_limits is None else signal_limits
+        lim = measurement_limits() if signal_limits is None else signal_limits
         self.fault_lo, self.fault_hi = np.array(lim[0], float), np.array(lim[1], float)
         self._held = np.zeros(len(self.fault_plan))
         self._last = np.zeros(4)

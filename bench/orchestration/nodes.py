@@ -10,7 +10,7 @@ from dbc.auth import controller_auth
 from dbc.bus import BusConfig
 from dbc.errors import SpecError
 from learner.sim.simulator import Scenario
-from plant_emulator.faults import measurement_limits, parse_faults
+from plant_emulator.faults import parse_faults
 from plant_emulator.node import PlantNode
 from plant_emulator.plant import Plant
 
@@ -25,8 +25,7 @@ def run_scenario(spec: BenchSpec) -> Scenario:
 
 def make_plant_node(spec: BenchSpec, bus: BusConfig, scenario=None, tick_hook=None) -> PlantNode:
     scenario = scenario or run_scenario(spec)
-    plant = Plant(scenario.plant, scenario.u, noise_seed=spec.seed, faults=spec.plant_faults,
-                  signal_limits=measurement_limits())
+    plant = Plant(scenario.plant, scenario.u, noise_seed=spec.seed, faults=spec.plant_faults)
     node = PlantNode(bus, plant, mode=spec.mode, timeout_s=spec.lockstep_timeout_s,
                      safe_wait_s=spec.safe_wait_s, tick_hook=tick_hook)
     if spec.plant_faults:  # the fault report's no-fault power: the same run offline
