@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from dbc.database import signal_range
+
 from plant_emulator.kernels import S_IL, advance
 from plant_emulator.params import P_IMAX
 
@@ -88,3 +90,10 @@ def open_params(p: np.ndarray) -> np.ndarray:
     q = p.copy()
     q[P_IMAX] = 0.0
     return q
+
+
+def measurement_limits() -> np.ndarray:
+    """(2, 4): the DBC ranges of U_w, Omega_r, I_L, V_L, where a published value saturates."""
+    pairs = [("PlantMeasA", "U_w"), ("PlantMeasA", "Omega_r"), ("PlantMeasB", "I_L"),
+             ("PlantMeasB", "V_L")]
+    return np.array([signal_range(m, s) for m, s in pairs]).T

@@ -122,15 +122,6 @@ def parse_faults(specs, duration_s: float | None = None) -> tuple[PlantFault, ..
     return faults
 
 
-def measurement_limits() -> np.ndarray:
-    """(2, 4): the DBC ranges of U_w, Omega_r, I_L, V_L, where a published value saturates."""
-    from dbc.database import signal_range
-
-    pairs = [("PlantMeasA", "U_w"), ("PlantMeasA", "Omega_r"), ("PlantMeasB", "I_L"),
-             ("PlantMeasB", "V_L")]
-    return np.array([signal_range(m, s) for m, s in pairs]).T
-
-
 def fault_table(faults, dt_control_s: float) -> np.ndarray:
     """(n, 5) float rows (code, index, k0, k1, value) for fault_kernels."""
     table = np.zeros((len(faults), 5))

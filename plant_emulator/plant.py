@@ -30,8 +30,14 @@ from plant_emulator.kernels import (
     advance,
     measure,
 )
-from plant_emulator.fault_kernels import apply_sensor_faults, faulted_advance, load_fault, open_params
-from plant_emulator.faults import fault_draws, fault_table, measurement_limits, parse_faults
+from plant_emulator.fault_kernels import (
+    apply_sensor_faults,
+    faulted_advance,
+    load_fault,
+    measurement_limits,
+    open_params,
+)
+from plant_emulator.faults import fault_draws, fault_table, parse_faults
 from plant_emulator.noise import NoiseStream
 from plant_emulator.params import P_J, PlantParams, check_seed
 from plant_emulator.winds.wind_checks import check_wind_samples

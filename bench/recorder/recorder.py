@@ -222,7 +222,8 @@ class McapRecorder:
                 metadata={"frame_id": f"0x{m.frame_id:X}", "is_extended": str(bool(m.is_extended_frame)).lower(),
                           "length": str(m.length), "cycle_time_ms": str(m.cycle_time or "")},
             )
-        self._fault_channel = self.faults.register(writer, MessageEncoding.JSON)
+        self._fault_channel = (self.faults.register(writer, MessageEncoding.JSON)
+                               if self.faults.plan else None)
         self._writer = writer
         self._file_first_ns: int | None = None
         self._chunk_first_ns: int | None = None

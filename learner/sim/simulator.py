@@ -23,6 +23,7 @@ from plant_emulator.fault_kernels import (
     apply_sensor_faults,
     faulted_advance,
     load_fault,
+    measurement_limits,
     open_params,
 )
 from plant_emulator.kernels import (
@@ -42,7 +43,6 @@ from plant_emulator.faults import (
     fault_draws,
     fault_report,
     fault_table,
-    measurement_limits,
     parse_faults,
 )
 from plant_emulator.noise import NoiseStream
