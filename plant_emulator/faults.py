@@ -10,12 +10,12 @@ side (tables applied per tick) is plant_emulator/fault_kernels.py; the per-fault
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from dbc.errors import SpecError
+from plant_emulator.winds.wind_checks import parse_number
 
 SENSOR_TARGETS = ("U_w", "Omega_r", "I_L", "V_L")  # index = the measurement z's index
 MESSAGE_TARGETS = ("PlantMeasA", "PlantMeasB")
@@ -28,16 +28,6 @@ KINDS = {"stuck": (1, SENSOR_TARGETS, False), "offset": (2, SENSOR_TARGETS, True
 GRAMMAR = "KIND:TARGET:T0:DURATION[:VALUE]"
 RECOVERY_TOLERANCE = 0.05  # within 5 % of the no-fault power
 WINDOW_S = 1.0             # P_elec averaged over 1 s windows
-
-
-def _number(text: str, what: str, spec: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise SpecError(f"fault {spec!r}: {what} {text!r} is not a number ({GRAMMAR})") from None
-    if not math.isfinite(x):
-        raise SpecError(f"fault {spec!r}: {what} must be finite, got {text!r}")
-    return x
 
 
 @dataclass(frozen=True)
@@ -97,8 +87,8 @@ def parse_fault(spec: str) -> PlantFault:
     _, targets, takes_value = KINDS[kind]
     if target not in targets:
         raise SpecError(f"fault {spec!r}: {kind} acts on {', '.join(targets)}, not {target!r}")
-    t0 = _number(parts[2], "T0", spec)
-    duration = _number(parts[3], "DURATION", spec)
+    t0 = parse_number(spec, "T0", parts[2], "fault")
+    duration = parse_number(spec, "DURATION", parts[3], "fault")
     if t0 < 0:
         raise SpecError(f"fault {spec!r}: T0 must be >= 0 s, got {t0:g}")
     if duration <= 0:
@@ -107,7 +97,7 @@ def parse_fault(spec: str) -> PlantFault:
         raise SpecError(f"fault {spec!r}: {kind} needs a VALUE ({GRAMMAR})")
     if not takes_value and len(parts) == 5:
         raise SpecError(f"fault {spec!r}: {kind} takes no VALUE")
-    value = _number(parts[4], "VALUE", spec) if takes_value else None
+    value = parse_number(spec, "VALUE", parts[4], "fault") if takes_value else None
     if kind == "noise" and value < 0:
         raise SpecError(f"fault {spec!r}: a noise sd must be >= 0, got {value:g}")
     return PlantFault(kind, target, t0, duration, value)

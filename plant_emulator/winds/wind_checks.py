@@ -52,14 +52,15 @@ def time_grid(spec: str, duration_s: float, dt_s: float) -> np.ndarray:
     return np.arange(round(duration_s / dt_s) + 1) * float(dt_s)
 
 
-def parse_number(spec: str, name: str, text: str) -> float:
-    """A finite float parsed from ``text``, else SpecError naming the spec and the parameter."""
+def parse_number(spec: str, name: str, text: str, noun: str = "wind spec") -> float:
+    """A finite float parsed from ``text``, else SpecError naming the spec (``noun`` and the
+    spec: a wind spec, a plant fault) and the parameter."""
     try:
         value = float(text)
     except ValueError:
-        raise SpecError(f"wind spec {spec!r}: {name} {text.strip()!r} is not a number") from None
+        raise SpecError(f"{noun} {spec!r}: {name} {text.strip()!r} is not a number") from None
     if not math.isfinite(value):
-        raise SpecError(f"wind spec {spec!r}: {name} must be finite, got {text.strip()!r}")
+        raise SpecError(f"{noun} {spec!r}: {name} must be finite, got {text.strip()!r}")
     return value
 
 
