@@ -30,6 +30,11 @@ RECOVERY_TOLERANCE = 0.05  # within 5 % of the no-fault power
 WINDOW_S = 1.0             # P_elec averaged over 1 s windows
 
 
+def _text(x: float) -> str:
+    """x short (%g) where that is exact, else repr: the spec parses back to the same float."""
+    return f"{x:g}" if float(f"{x:g}") == x else repr(float(x))
+
+
 @dataclass(frozen=True)
 class PlantFault:
     """One inserted fault: ``kind`` on ``target`` from ``t0_s`` for ``duration_s`` [s]."""
@@ -52,8 +57,9 @@ class PlantFault:
 
     @property
     def spec(self) -> str:
-        tail = "" if self.value is None else f":{self.value:g}"
-        return f"{self.kind}:{self.target}:{self.t0_s:g}:{self.duration_s:g}{tail}"
+        """The fault as text that parses back to it exactly."""
+        tail = "" if self.value is None else f":{_text(self.value)}"
+        return f"{self.kind}:{self.target}:{_text(self.t0_s)}:{_text(self.duration_s)}{tail}"
 
     def ticks(self, dt_control_s: float) -> tuple[int, int]:
         """[k0, k1): the control ticks the fault is active (at least one)."""

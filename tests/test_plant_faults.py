@@ -30,6 +30,8 @@ def test_the_grammar_parses_every_kind():
     assert parse_fault("drop:PlantMeasB:2:0.5").index == 1
     assert parse_fault("short:load:1:1").spec == "short:load:1:1"
     assert parse_fault("gain:V_L:1:1:0.5").ticks(0.01) == (100, 200)
+    odd = parse_fault("offset:I_L:1.23456789:0.5:0.1234567891")
+    assert parse_fault(odd.spec) == odd  # the text the bus run passes on is exact
 
 
 @pytest.mark.parametrize("spec,words", [
