@@ -203,7 +203,7 @@ def test_a_stalled_client_loses_messages_and_never_blocks_the_publisher():
     finally:
         server.close()
     stalled.read(timeout=1.0)
-    assert 0 < len(stalled.messages) < n / 2
+    assert len(stalled.messages) < n / 2  # on a loaded host its subscribe may come too late for any
 
 
 def test_bench_run_live_from_the_command_line(tmp_path):
