@@ -8,4 +8,4 @@ learner/mh/train_stages.py, learner/relearn/relearn.py, ...).
 """
 
 # Verbs in the order `bench --help` lists them. A verb whose module is absent is skipped.
-VERBS = ["simulate", "train", "reproduce", "gusts", "run", "relearn", "field", "fleet", "sweep", "push", "soak", "perf", "main", "vcan", "vm"]
+VERBS = ["simulate", "train", "reproduce", "gusts", "run", "relearn", "field", "fleet", "sweep", "powercurve", "push", "soak", "perf", "main", "vcan", "vm"]

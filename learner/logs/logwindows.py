@@ -140,7 +140,8 @@ def group_logs(paths: list[str | Path]) -> list[list[Path]]:
 class LoggedRun:
     """One run's per-tick signals, ticks first_tick .. first_tick + n - 1 (NaN / -1 where absent).
 
-    u_w_m_s, omega_rad_s, i_l_a: the measurements; mode: PlantMode number; faults: Faults bits.
+    u_w_m_s, omega_rad_s, i_l_a (and v_l_v, None where not read): the measurements; mode:
+    PlantMode number; faults: Faults bits.
     """
 
     files: list[Path]
@@ -155,6 +156,7 @@ class LoggedRun:
     param_versions: list[int] = field(default_factory=list)
     policy_ids: list[int] = field(default_factory=list)
     duplicate_ticks: int = 0
+    v_l_v: np.ndarray | None = None
 
     @property
     def name(self) -> str:
@@ -196,7 +198,7 @@ def read_run(files: list[Path]) -> LoggedRun:
     message by message (dbc.mcap_reader); the values go into typed arrays (about 100 bytes per
     tick, so hour-long logs fit); the first frame of a repeated tick wins."""
 
-    fields = {"PlantMeasA": ("MeasA_Tick16", "U_w", "Omega_r"), "PlantMeasB": ("MeasB_Tick16", "I_L"),
+    fields = {"PlantMeasA": ("MeasA_Tick16", "U_w", "Omega_r"), "PlantMeasB": ("MeasB_Tick16", "I_L", "V_L"),
               "PlantStatus": ("Tick", "PlantMode", "Faults"),
               "CtrlStatus": ("ParamVersion", "PolicyId")}
     names = {topic_for(m): m for m in fields}
@@ -235,18 +237,18 @@ def read_run(files: list[Path]) -> LoggedRun:
     st_ns, st_tick, st_mode, st_faults = arrays["PlantStatus"]
     st_tick = st_tick.astype(np.int64)
     a_ns, a_t16, a_u, a_w = arrays["PlantMeasA"]
-    b_ns, b_t16, b_i = arrays["PlantMeasB"]
+    b_ns, b_t16, b_i, b_v = arrays["PlantMeasB"]
     a_tick = _full_ticks(a_ns, a_t16.astype(np.int64), st_ns, st_tick)
     b_tick = _full_ticks(b_ns, b_t16.astype(np.int64), st_ns, st_tick)
     first = int(a_tick.min())
     n = int(a_tick.max()) - first + 1
-    u, omega, i_l = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    u, omega, i_l, v_l = (np.full(n, np.nan) for _ in range(4))
     mode, faults = np.full(n, -1, dtype=np.int64), np.full(n, -1, dtype=np.int64)
     idx, k = _first_per_tick(a_tick, first, n)
     u[k], omega[k] = a_u[idx], a_w[idx]
     dup = a_tick.size - idx.size
     idx, k = _first_per_tick(b_tick, first, n)
-    i_l[k] = b_i[idx]
+    i_l[k], v_l[k] = b_i[idx], b_v[idx]
     idx, k = _first_per_tick(st_tick, first, n)
     mode[k], faults[k] = st_mode[idx].astype(np.int64), st_faults[idx].astype(np.int64)
     ctrl = arrays["CtrlStatus"]
@@ -255,7 +257,7 @@ def read_run(files: list[Path]) -> LoggedRun:
         complete=all(complete), first_tick=first, u_w_m_s=u,
         omega_rad_s=omega, i_l_a=i_l, mode=mode, faults=faults,
         param_versions=sorted({int(v) for v in ctrl[1]}),
-        policy_ids=sorted({int(v) for v in ctrl[2]}), duplicate_ticks=int(dup))
+        policy_ids=sorted({int(v) for v in ctrl[2]}), duplicate_ticks=int(dup), v_l_v=v_l)
 
 
 # ---- windows --------------------------------------------------------------------------------
