@@ -96,7 +96,8 @@ def run(args) -> int:
         result["source"]["wall_s"] = time.perf_counter() - start
         write(Path(args.out), result)
     for name, a in result["aep"].items():
-        print(f"{name} (V_ave {a['v_ave_m_s']:g} m/s): AEP measured {a['measured_kWh']:.1f} kWh"
+        label = name if name.startswith("V_ave") else f"{name} (V_ave {a['v_ave_m_s']:g} m/s)"
+        print(f"{label}: AEP measured {a['measured_kWh']:.1f} kWh"
               f"{' (incomplete)' if a['measured_incomplete'] else ''}, extrapolated "
               f"{a['extrapolated_kWh']:.1f} kWh; ceiling {a['ceiling_measured_kWh']:.1f} kWh")
     print(f"database complete to {args.upper:g} m/s: "

@@ -79,13 +79,18 @@ def sweep_winds(wind_class: str, hours: float) -> list[tuple[str, int]]:
             for s in range(1, seeds + 1) for v in speeds]
 
 
-def _sweep_job(shared: tuple[str, PlantParams], item: tuple[str, int]) -> Run:
-    controller, plant = shared
-    wind, seed = item
-    result = Scenario(wind, RUN_S, plant, seed=seed).run(controller, record=True)
+def simulate_run(controller: str, wind: str, seed: int, plant: PlantParams | None = None,
+                 duration_s: float = RUN_S) -> Run:
+    """One offline run's Run: the trace's anemometer, electrical power and true wind."""
+    plant = plant or PlantParams()
+    result = Scenario(wind, duration_s, plant, seed=seed).run(controller, record=True)
     f32 = np.float32  # 60 000 ticks a run: halves what workers send back
     return Run(wind, result.column("z_u_w_m_s").astype(f32), result.column("p_elec_w").astype(f32),
                plant.dt_control_s, result.column("u_w_m_s").astype(f32))
+
+
+def _sweep_job(shared: tuple[str, PlantParams], item: tuple[str, int]) -> Run:
+    return simulate_run(shared[0], item[0], item[1], shared[1])
 
 
 def sweep_runs(controller: str, wind_class: str = "II", hours: float = DEFAULT_HOURS,

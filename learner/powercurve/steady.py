@@ -13,6 +13,7 @@ a change of the physics moves these curves with it. Speeds U [m/s] must be finit
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy.optimize import brentq, minimize_scalar
 
 from controller.policies import kw2_policy
@@ -36,14 +37,24 @@ def _omega_hi(p: np.ndarray, u: float) -> float:
     return max(5.0, RUNAWAY_MARGIN * 2.2 * p[P_TSR] * max(u, 0.1) / p[P_R])
 
 
+@njit(cache=True)
 def _kw2_current(omega: float, prm: np.ndarray, p: np.ndarray) -> float:
     i = min(max((prm[1] * omega * omega - prm[2] * omega) / prm[3], 0.0), prm[0])
     return min(i, short_circuit_current(omega, p))
 
 
+@njit(cache=True)
 def _kw2_rate(omega: float, u: float, prm: np.ndarray, p: np.ndarray) -> float:
     """Net torque [N m] on the rotor at speed omega under kw2 in steady wind u."""
     return aero_torque(omega, u, p) - p[P_B] * omega - p[P_KT] * _kw2_current(omega, prm, p)
+
+
+@njit(cache=True)
+def _kw2_rates(grid: np.ndarray, u: float, prm: np.ndarray, p: np.ndarray) -> np.ndarray:
+    out = np.empty(grid.size)
+    for k in range(grid.size):
+        out[k] = _kw2_rate(grid[k], u, prm, p)
+    return out
 
 
 def kw2_steady(u_m_s: np.ndarray | float, plant: PlantParams | None = None
@@ -57,7 +68,7 @@ def kw2_steady(u_m_s: np.ndarray | float, plant: PlantParams | None = None
         if u <= 0.0:
             continue
         grid = np.linspace(0.0, _omega_hi(p, u), GRID)
-        rate = np.array([_kw2_rate(w, u, prm, p) for w in grid])
+        rate = _kw2_rates(grid, u, prm, p)
         down = np.flatnonzero((rate[:-1] > 0) & (rate[1:] <= 0))
         if not down.size:
             raise SpecError(f"steady curve: no steady kw2 speed found at {u:g} m/s")
@@ -68,11 +79,13 @@ def kw2_steady(u_m_s: np.ndarray | float, plant: PlantParams | None = None
     return omegas, powers
 
 
+@njit(cache=True)
 def _held_current(omega: float, u: float, p: np.ndarray) -> float:
     """The current that holds the rotor at omega in wind u: (T_aero - b omega) / K_t [A]."""
     return (aero_torque(omega, u, p) - p[P_B] * omega) / p[P_KT]
 
 
+@njit(cache=True)
 def _power_at(omega: float, u: float, p: np.ndarray) -> float:
     """Steady P_elec [W] at speed omega, -inf where no allowed current holds it there."""
     i = _held_current(omega, u, p)
@@ -80,6 +93,16 @@ def _power_at(omega: float, u: float, p: np.ndarray) -> float:
     if i < 0.0 or i > limit or omega > p[P_WTRIP]:
         return -np.inf
     return load_voltage(omega, i, p) * i
+
+
+@njit(cache=True)
+def _scan(grid: np.ndarray, u: float, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(_power_at, _held_current - I_max) at every node of grid."""
+    power, excess = np.empty(grid.size), np.empty(grid.size)
+    for k in range(grid.size):
+        power[k] = _power_at(grid[k], u, p)
+        excess[k] = _held_current(grid[k], u, p) - p[P_IMAX]
+    return power, excess
 
 
 def optimum_steady(u_m_s: np.ndarray | float, plant: PlantParams | None = None
@@ -93,7 +116,7 @@ def optimum_steady(u_m_s: np.ndarray | float, plant: PlantParams | None = None
         if u <= 0.0:
             continue
         grid = np.linspace(0.0, _omega_hi(p, u), GRID)
-        values = np.array([_power_at(w, u, p) for w in grid])
+        values, rate = _scan(grid, u, p)
         best_w, best_p = 0.0, 0.0
         if np.isfinite(values).any():
             j = int(np.argmax(values))
@@ -102,7 +125,6 @@ def optimum_steady(u_m_s: np.ndarray | float, plant: PlantParams | None = None
                                   method="bounded", options={"xatol": 1e-9})
             best_w, best_p = (res.x, -res.fun) if -res.fun >= values[j] else (grid[j], values[j])
         # at I_max, beyond the trip too (the protection's own current): the current-limit root
-        rate = np.array([_held_current(w, u, p) - p[P_IMAX] for w in grid])
         down = np.flatnonzero((rate[:-1] > 0) & (rate[1:] <= 0))
         if down.size:
             j = int(down[-1])
