@@ -25,6 +25,7 @@ from learner.powercurve.bins import (
     HOURS_PER_YEAR, MIN_COVERAGE, Bin, BinSettings, aep, bin_curve, curve_bins, database_complete,
     period_means,
 )
+from learner.powercurve.figure import plot_curve
 from learner.powercurve.sources import Run
 from learner.powercurve.steady import ideal_power, kw2_steady, optimum_steady
 from plant_emulator.params import PlantParams, rated_wind_m_s
@@ -197,8 +198,6 @@ def _strict(value):
 
 def write(out: Path, result: dict, plant: PlantParams | None = None) -> None:
     """The four files of FILES into ``out`` (created)."""
-    from learner.powercurve.figure import plot_curve
-
     out.mkdir(parents=True, exist_ok=True)
     (out / "powercurve.csv").write_text(_csv(result))
     (out / "powercurve.json").write_text(json.dumps(_strict(result), indent=1,
