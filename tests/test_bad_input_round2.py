@@ -97,6 +97,12 @@ def test_a_sweep_table_with_a_second_header_is_one_line_on_resume(tmp_path, caps
     assert table.read_bytes() == before
 
 
+def _sigint_default() -> None:
+    """In the child: SIGINT as a terminal gives it, even when this suite runs in the background
+    of a non-interactive shell, which starts it with SIGINT ignored (POSIX)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 SIGNAL_PAIRS = [(signal.SIGINT, signal.SIGINT, 0.05), (signal.SIGTERM, signal.SIGTERM, 0.1),
                 (signal.SIGTERM, signal.SIGINT, 0.2)]
 
@@ -111,7 +117,7 @@ def test_two_signals_during_bench_run_keep_the_log_and_the_result(tmp_path, plan
                              "--controller", "kw2", "--duration", "600", "--log", str(log),
                              "--json", "--interface", "virtual"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)  # no SIGINT ignored from this shell
+                            preexec_fn=_sigint_default)
     plant_ticking(log, proc)
     proc.send_signal(first)
     time.sleep(gap_s)
@@ -130,7 +136,7 @@ def test_two_signals_during_bench_soak_keep_the_summary(tmp_path, first, second,
     proc = subprocess.Popen([sys.executable, "-m", "bench", "soak", "--hours", "1",
                              "--controller", "kw2", "--interface", "virtual", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            preexec_fn=_sigint_default)
     chunks: list[str] = []
     reader = threading.Thread(target=lambda: chunks.extend(iter(lambda: proc.stderr.read(1), "")),
                               daemon=True)
