@@ -233,9 +233,18 @@ def run_rlmcmc(args) -> int:
             doc, diag = done.doc, done.diagnostics
             print(f"S{done.stage}: log J {doc['log_J_theta0']:.4g} -> {doc['log_J']:.4g}, "
                   "acceptance " + " ".join(f"{a:.2f}" for a in doc["acceptance_all"])
-                  + f", {diag['iterations_per_s']:.1f} it/s, R-hat max "
-                  + f"{diag.get('rhat_max') or 0:.2f} -> {done.theta_path}")
+                  + f", {diag['iterations_per_s']:.1f} it/s, {rhat_text(diag)} -> "
+                  + f"{done.theta_path}")
     return 0
+
+
+def rhat_text(diag: dict) -> str:
+    """R-hat as the summary line prints it: "R-hat max 1.02", or n/a with the reason (one chain:
+    R-hat compares chains; a chain that never moved) where the diagnostics hold null."""
+    rhat = diag.get("rhat_max")
+    if rhat is not None:
+        return f"R-hat max {rhat:.2f}"
+    return "R-hat n/a (one chain)" if diag.get("chains", 0) < 2 else "R-hat n/a (no chain moved)"
 
 
 def check_rollouts(stages: tuple[int, ...], args) -> None:

@@ -3,8 +3,10 @@
 An actor file (docs/ddpg.md "The actor file") is JSON written by ``bench train --algo ddpg``:
 ``policy`` "ddpg-mlp", ``version``, ``obs_offset`` and ``obs_scale`` (6 each), ``layers``
 [{weight, bias}] (6 inputs, ReLU hidden layers, 1 tanh output), the cut-in guard
-``cut_in_rad_s`` and ``cut_full_rad_s`` [rad/s] (optional), and provenance. :func:`load_actor`
-reads and checks it (anything else raises SpecError, one line); :func:`actor_prm` packs it for
+``cut_in_rad_s`` and ``cut_full_rad_s`` [rad/s] (optional), the optional descriptions
+``hidden_activation`` "relu", ``output_activation`` "tanh" and ``inputs`` "six" | "four", and
+provenance. :func:`load_actor` reads and checks it against what the kernel runs (anything else
+raises SpecError, one line naming the field); :func:`actor_prm` packs it for
 controller/ddpg/actor_kernel.py (numba, no torch); :func:`actor_policy` and :func:`layers_policy`
 make the Policy (I_L_ref [A]). OBS_OFFSET and OBS_SCALE are the env's normalisation: centre and
 half-width of the paper's RBFNN input ranges."""
@@ -36,6 +38,8 @@ CUT_IN_MAX = PlantParams.omega_trip_rad_s  # rad/s: a guard ends at the nominal 
 OBS_OFFSET = np.array([0.5 * (lo + hi) for lo, hi in RBF_RANGES])
 OBS_SCALE = np.array([2.0 / (hi - lo) for lo, hi in RBF_RANGES])
 DROP_ECHO = (2, 3)
+DESCRIBED = {"hidden_activation": "relu", "output_activation": "tanh"}  # what the kernel runs
+INPUTS = {"six": (), "four": DROP_ECHO}   # inputs -> the indexes obs_scale sets to 0
 
 
 def _matrix(fail, where: str, value, rows: int | None, cols: int | None) -> np.ndarray:
@@ -109,6 +113,7 @@ def load_actor(path: str | Path) -> tuple[list[tuple[np.ndarray, np.ndarray]], d
     scale = _matrix(fail, "obs_scale", doc["obs_scale"], N_OBS, None)
     if np.any(scale < 0.0):
         raise fail("obs_scale values must be >= 0 (0 drops that input)")
+    _check_described(fail, doc, scale)
     cut_in = doc.get("cut_in_rad_s", 0.0)
     if _kind(cut_in) != "a number" or not 0.0 <= cut_in <= CUT_IN_MAX:
         raise fail(f"'cut_in_rad_s' must be a number 0 .. {CUT_IN_MAX:g} rad/s")
@@ -117,6 +122,26 @@ def load_actor(path: str | Path) -> tuple[list[tuple[np.ndarray, np.ndarray]], d
         raise fail(f"'cut_full_rad_s' must be a number from cut_in_rad_s ({cut_in:g}) to "
                    f"{CUT_IN_MAX:g} rad/s")
     return out, doc
+
+
+def _check_described(fail, doc: dict, scale: np.ndarray) -> None:
+    """The fields that describe the network (optional; bench train writes them) must be what the
+    kernel runs: ``hidden_activation`` "relu", ``output_activation`` "tanh", ``inputs`` "six"
+    (every obs_scale > 0) or "four" (obs_scale 0 at I_L and V_L, DROP_ECHO, only there)."""
+    for key, runs in DESCRIBED.items():
+        if key in doc and doc[key] != runs:
+            raise fail(f"{key!r} is {json.dumps(doc[key])[:40]}: the actor kernel runs "
+                       f"{json.dumps(runs)} only")
+    if "inputs" not in doc:
+        return
+    want = INPUTS.get(doc["inputs"]) if isinstance(doc["inputs"], str) else None
+    if want is None:
+        raise fail(f"'inputs' is {json.dumps(doc['inputs'])[:40]}: it must be "
+                   + " or ".join(json.dumps(k) for k in INPUTS))
+    dropped = tuple(int(i) for i in np.flatnonzero(scale == 0.0))
+    if dropped != want:
+        raise fail(f"'inputs' is {json.dumps(doc['inputs'])} but obs_scale drops inputs "
+                   f"{[i + 1 for i in dropped]} (expected {[i + 1 for i in want]})")
 
 
 def actor_guard(doc: dict) -> tuple[float, float]:
