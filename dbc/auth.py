@@ -7,7 +7,8 @@ shows the key; :func:`block_tag` is the 64-bit tag (HMAC-SHA256 over :data:`TAG_
 header fields and the payload, first 8 bytes, little endian); :func:`next_freshness` gives the
 pusher's u32 freshness (recorded in ``<key file>.pushed``) and :class:`FreshnessStore` the
 controller's highest accepted one (``<key file>.accepted``). An unreadable, short or non-random
-key, a bad or unwritable freshness file and a used-up freshness raise SpecError, one line."""
+key, a key file other users may read or write (ssh's rule), a bad or unwritable freshness file
+and a used-up freshness raise SpecError, one line."""
 
 from __future__ import annotations
 
@@ -60,10 +61,12 @@ class ParamKey:
 
 
 def load_key(path: str | Path) -> ParamKey:
-    """The key of a key file; SpecError (one line) when it is missing, unreadable or short."""
+    """The key of a key file; SpecError (one line) when it is missing, unreadable, short, or open
+    to other users (any group or other permission bit, as ssh refuses a private key)."""
     path = Path(path)
     try:
         with path.open("rb") as f:
+            mode = os.fstat(f.fileno()).st_mode
             key = f.read(KEY_MAX_BYTES + 1)
     except OSError as exc:
         raise SpecError(f"key file {path}: {exc.strerror or exc}") from None
@@ -75,6 +78,10 @@ def load_key(path: str | Path) -> ParamKey:
     if len(set(key)) < 8:
         raise SpecError(f"key file {path}: {len(set(key))} distinct byte values, not random "
                         f"(head -c 32 /dev/urandom > {path.name})")
+    if mode & 0o077:  # ssh's rule for a private key: only its owner may read or write it
+        others = "readable" if mode & 0o044 else "writable"
+        raise SpecError(f"key file {path} has mode {mode & 0o777:04o}: {others} by others; "
+                        f"chmod 600 {path}")
     return ParamKey(path, key)
 
 

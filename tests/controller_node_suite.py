@@ -292,6 +292,7 @@ class ScriptedPlantSuite:
         theta from the start gives them, and before it the shipped theta's."""
         key_file = tmp_path / "param.key"
         key_file.write_bytes(bytes(range(32)))
+        key_file.chmod(0o600)
         doc = load_theta(shipped_theta_path())[1]
         version = int(doc["version"]) + 1
         # a paper-policy theta (the shipped S3's with other weights): other commands than the

@@ -282,6 +282,7 @@ def ticks(first: int, n: int, enc: Encoder, t0: float) -> list[str]:
 def test_authenticated_pushes(build: Build, tmp_path: Path) -> None:
     key_file = tmp_path / "param.key"
     key_file.write_bytes(bytes(range(7, 39)))
+    key_file.chmod(0o600)
     key = ParamKey(key_file, key_file.read_bytes())
     enc = Encoder()
     good = block_lines(key, 4, 2000, t0=0.1)

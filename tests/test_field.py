@@ -50,6 +50,7 @@ def campaign(tmp_path_factory) -> dict:
     tmp = tmp_path_factory.mktemp("field")
     key_file = tmp / "param.key"
     key_file.write_bytes(os.urandom(32))
+    key_file.chmod(0o600)
     out = tmp / "out"
     port, clients = free_port(), []
 

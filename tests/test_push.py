@@ -59,6 +59,7 @@ def write_key(folder: Path, key: bytes | None = None) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "param.key"
     path.write_bytes(os.urandom(32) if key is None else key)
+    path.chmod(0o600)  # a key file others may read is refused (ssh's rule)
     return path
 
 

@@ -68,3 +68,51 @@ def test_actor_fields_that_match_the_kernel_run(tmp_path, capsys):
     assert main(["simulate", "--wind", "step:8", "--duration", "2", "--controller",
                  f"ddpg:{four}", "--json"]) == 0
     load_actor(SHIPPED_ACTOR)  # the shipped actor names all three
+
+
+# ---- a key file other users may read is refused, ssh's rule -------------------------------------
+
+def _verb_args(verb: str, tmp_path) -> list[str]:
+    theta = tmp_path / "t.json"
+    theta.write_text(json.dumps({"policy": "rbf-paper", "theta": [1.0] * 12, "version": 3}))
+    return {"run": ["run", "--wind", "step:9", "--controller", "kw2", "--duration", "1",
+                    "--interface", "virtual"],
+            "soak": ["soak", "--hours", "0.001", "--controller", "kw2", "--interface", "virtual",
+                     "--out", str(tmp_path / "o")],
+            "push": ["push", "--theta", str(theta), "--interface", "virtual", "--channel", "k"],
+            "field": ["field", "--plant", "tsr_scale=1.1", "--rounds", "1", "--round-minutes",
+                      "3", "--out", str(tmp_path / "f")]}[verb]
+
+
+@pytest.mark.parametrize("how", ["flag", "env"])
+@pytest.mark.parametrize("verb", ["run", "soak", "push", "field"])
+@pytest.mark.parametrize("mode", [0o644, 0o640, 0o604, 0o620])
+def test_a_key_file_open_to_others_is_refused_in_one_line(verb, how, mode, tmp_path, capsys,
+                                                          monkeypatch):
+    from dbc.auth import KEY_ENV
+
+    key = tmp_path / "param.key"
+    key.write_bytes(bytes(range(32)))
+    key.chmod(mode)
+    argv = _verb_args(verb, tmp_path)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    if how == "flag":
+        argv += ["--key-file", str(key)]
+    else:
+        monkeypatch.setenv(KEY_ENV, str(key))
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    others = "readable" if mode & 0o044 else "writable"
+    assert err == [f"bench {verb}: error: key file {key} has mode {mode:04o}: {others} by "
+                   f"others; chmod 600 {key}"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
+
+
+def test_a_key_file_of_mode_600_or_400_is_accepted(tmp_path):
+    from dbc.auth import load_key
+
+    key = tmp_path / "param.key"
+    key.write_bytes(bytes(range(32)))
+    for mode in (0o600, 0o400):
+        key.chmod(mode)
+        assert load_key(key).key == bytes(range(32))

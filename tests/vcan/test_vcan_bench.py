@@ -422,6 +422,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collected]:
             monitor = KillMonitor("vcan1", KILL_TICK)
             key_file = out_dir / "param.key"
             key_file.write_bytes(os.urandom(32))
+            key_file.chmod(0o600)
             monitor.pushes = _pushes(load_key(key_file))
             monitor.start()
         host_reference = vcan.host_reference()
