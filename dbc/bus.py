@@ -5,12 +5,14 @@
 SocketCAN ``vcan0`` when it exists; python-can's ``virtual`` on a private channel, announced by
 one notice line. :attr:`BusConfig.threads` says the nodes must run as threads (``virtual``);
 :meth:`BusConfig.open` opens the bus. ``udp_multicast`` (:func:`refuse_interface`), an unknown
-interface, a bus that cannot be opened and node processes on ``virtual`` raise SpecError, one
-line. The rules and why: docs/bus.md "Which bus: resolution order"."""
+interface (from the arguments or python-can's configuration, whose errors name their source), a
+bus that cannot be opened and node processes on ``virtual`` raise SpecError, one line. The rules and why: docs/bus.md "Which bus: resolution order"."""
 
 from __future__ import annotations
 
+import configparser
 import itertools
+import json
 import os
 import queue
 import socket
@@ -233,13 +235,103 @@ def resolve_bus(interface: str | None = None, channel: str | None = None) -> Bus
 
 
 def _python_can_config(channel: str | None) -> dict | None:
-    """python-can's own configuration (environment, ~/.canrc, can.ini), or None if there is none."""
+    """python-can's own configuration (:func:`can.util.load_config`: ``can.rc``, CAN_INTERFACE,
+    CAN_CHANNEL, CAN_BITRATE, CAN_CONFIG, the files of ``can.util.CONFIG_FILES`` such as
+    ~/.canrc), or None if it names no interface. It is the user's input: an unknown interface,
+    a bad value or a file configparser cannot read raises SpecError naming where it came from."""
     given = {"channel": channel} if channel else {}
     try:
         config = can.util.load_config(config=given)
-    except (can.CanInterfaceNotImplementedError, ValueError, KeyError):
-        return None
+    except configparser.Error as exc:
+        raise SpecError(f"python-can's configuration file {_broken_file()}: cannot read it "
+                        f"({_one_line(exc)})") from None
+    except json.JSONDecodeError as exc:
+        raise SpecError(f"python-can's configuration: $CAN_CONFIG is not JSON ({exc})") from None
+    except can.CanInterfaceNotImplementedError:
+        if _config_value("interface") is None:  # python-can's way of saying it has none
+            return None
+        raise SpecError(f"unknown CAN interface {_config_value('interface')!r} in python-can's "
+                        f"configuration ({_config_source('interface')}; python-can knows: "
+                        f"{', '.join(sorted(can.VALID_INTERFACES))})") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise SpecError(f"python-can's configuration ({_config_sources()}): "
+                        f"{_one_line(exc)}") from None
     if not config.get("interface"):
         return None
+    try:
+        refuse_interface(config["interface"])
+    except SpecError as exc:
+        raise SpecError(f"{exc} (from python-can's configuration: "
+                        f"{_config_source('interface')})") from None
     # only bitrate-like options travel on; python-can adds defaults we do not want to pass twice
     return {k: v for k, v in config.items() if v is not None}
+
+
+ENV_KEYS = {"interface": "CAN_INTERFACE", "channel": "CAN_CHANNEL", "bitrate": "CAN_BITRATE"}
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _config_files() -> list[Path]:
+    """python-can's configuration files that exist, in the order it reads them."""
+    return [p for p in (Path(os.path.expanduser(f)) for f in can.util.CONFIG_FILES) if p.exists()]
+
+
+def _broken_file() -> str:
+    """The first of python-can's configuration files configparser cannot read."""
+    for path in _config_files():
+        try:
+            configparser.ConfigParser().read(path)
+        except configparser.Error:
+            return str(path)
+    return "(one of " + ", ".join(can.util.CONFIG_FILES) + ")"
+
+
+def _layers() -> list[tuple[str, dict]]:
+    """python-can's configuration sources, first wins: (where, its settings)."""
+    layers: list[tuple[str, dict]] = [("can.rc", dict(can.rc))]
+    layers.append(("the environment", {k: os.environ[v] for k, v in ENV_KEYS.items()
+                                       if os.environ.get(v)}))
+    try:
+        layers.append(("$CAN_CONFIG", dict(json.loads(os.environ.get("CAN_CONFIG", "{}")))))
+    except (ValueError, TypeError):
+        layers.append(("$CAN_CONFIG", {}))
+    for path in reversed(_config_files()):  # a later file replaces an earlier one's values
+        parser = configparser.ConfigParser()
+        try:
+            parser.read(path)
+        except configparser.Error:
+            continue
+        if parser.has_section("default"):
+            layers.append((str(path), dict(parser.items("default"))))
+    for _, settings in layers:
+        if "bustype" in settings and not settings.get("interface"):
+            settings["interface"] = settings["bustype"]
+    return layers
+
+
+def _config_source(key: str) -> str:
+    for where, settings in _layers():
+        if settings.get(key):
+            return f"${ENV_KEYS[key]}" if where == "the environment" else where
+    return "python-can's configuration"
+
+
+def _config_value(key: str) -> str | None:
+    for _, settings in _layers():
+        if settings.get(key):
+            return str(settings[key])
+    return None
+
+
+def _config_sources() -> str:
+    """Every source that sets something, for an error python-can does not attribute."""
+    names = []
+    for where, settings in _layers():
+        if where == "the environment":
+            names += [f"${ENV_KEYS[k]}" for k in settings]
+        elif settings:
+            names.append(where)
+    return ", ".join(names) or "python-can's defaults"

@@ -116,3 +116,73 @@ def test_a_key_file_of_mode_600_or_400_is_accepted(tmp_path):
     for mode in (0o600, 0o400):
         key.chmod(mode)
         assert load_key(key).key == bytes(range(32))
+
+
+# ---- python-can's own configuration is the user's input (docs/bus.md "Which bus") -------------
+
+RUN = ["run", "--wind", "step:9", "--controller", "kw2", "--duration", "1"]
+
+
+@pytest.fixture
+def can_home(tmp_path, monkeypatch):
+    """A home of its own with python-can reading only its ~/can.conf and ~/.canrc."""
+    import can.util
+
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setattr(can.util, "CONFIG_FILES", ["~/can.conf", "~/.canrc"])
+    return home
+
+
+@pytest.mark.parametrize("env, canrc, needle", [
+    ({"CAN_INTERFACE": "bogus"}, None,
+     "unknown CAN interface 'bogus' in python-can's configuration ($CAN_INTERFACE; python-can "
+     "knows: "),
+    ({"CAN_CONFIG": '{"interface": "bogus"}'}, None, "'bogus' in python-can's configuration "
+                                                     "($CAN_CONFIG;"),
+    ({"CAN_CONFIG": "{bad"}, None, "python-can's configuration: $CAN_CONFIG is not JSON"),
+    ({"CAN_INTERFACE": "udp_multicast"}, None, "'udp_multicast' is refused"),
+    ({}, "[default]\ninterface = nope\n", "'nope' in python-can's configuration ({home}/.canrc;"),
+    ({}, "[default]\nbustype = nope\n", "'nope' in python-can's configuration ({home}/.canrc;"),
+    ({}, "garbage\n[default]\ninterface = socketcan\n",
+     "python-can's configuration file {home}/.canrc: cannot read it (File contains no section "
+     "headers."),
+    ({}, "[default]\ninterface = virtual\n[default]\n", "{home}/.canrc: cannot read it"),
+])
+def test_python_can_configuration_errors_are_one_line_exit_2(can_home, monkeypatch, capsys, env,
+                                                              canrc, needle):
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    if canrc is not None:
+        (can_home / ".canrc").write_text(canrc)
+    assert main(RUN) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("bench run: error: "), err
+    assert needle.format(home=can_home) in err[0], err
+
+
+def test_a_good_python_can_configuration_is_used(can_home, capsys):
+    from dbc.bus import resolve_bus
+
+    (can_home / ".canrc").write_text("[default]\ninterface = virtual\nchannel = from-canrc\n")
+    bus = resolve_bus()
+    assert (bus.interface, bus.channel, bus.source) == ("virtual", "from-canrc",
+                                                        "python-can config")
+    (can_home / ".canrc").write_text("[other]\ninterface = bogus\n")  # no default: not used
+    assert resolve_bus().source in ("fallback", "vcan0 present")
+
+
+def test_bench_run_with_can_interface_bogus_exits_2_in_a_process(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, CAN_INTERFACE="bogus", HOME=str(tmp_path))
+    done = subprocess.run([sys.executable, "-m", "bench", *RUN], env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.count("\n") == 1 and "'bogus'" in done.stderr and "$CAN_INTERFACE" in \
+        done.stderr
