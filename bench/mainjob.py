@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from bench.orchestration.nodes import run_scenario
 from bench.orchestration.probe import probe_bus
@@ -27,6 +26,7 @@ from dbc.bus import resolve_bus
 from dbc.errors import SpecError
 from dbc.mcap_reader import read_decoded
 from dbc.ticks import unwrap_sequence
+from learner.progress import progress_bar
 from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w
 
 
@@ -137,7 +137,7 @@ def main_job(out: Path, wind: str, duration_s: float, seed: int) -> MainReport:
     rows: dict[str, dict] = {}
     logs: dict[str, list[str]] = {}
     steps = [(c, "bus") for c in on_bus] + [("kw2", "offline"), ("oracle", "offline")]
-    for controller, where in tqdm(steps, desc="runs", unit="run", file=sys.stderr):
+    for controller, where in progress_bar(steps, desc="runs", unit="run"):
         if where == "bus":
             spec = BenchSpec(wind, controller, duration_s, seed=seed)
             m = run_bench(spec, bus, log=str(out / f"{controller}.mcap"), scenario=scenario)

@@ -186,3 +186,73 @@ def test_bench_run_with_can_interface_bogus_exits_2_in_a_process(tmp_path):
     assert done.returncode == 2 and done.stdout == ""
     assert done.stderr.count("\n") == 1 and "'bogus'" in done.stderr and "$CAN_INTERFACE" in \
         done.stderr
+
+
+# ---- progress bars in a file or a pipe are lines, a few (learner/progress.py) -------------------
+
+class _Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_log_lines_turn_redraws_into_lines_at_most_every_interval():
+    import io
+
+    from learner.progress import LogLines
+
+    out, clock = io.StringIO(), _Clock()
+    lines = LogLines(out, interval_s=10.0, clock=clock)
+    for k in range(120):                      # 120 redraws over 60 s, 2 per second
+        clock.t = k * 0.5
+        lines.write(f"\rrelearn: {k}/120 " + " " * 3)
+    lines.write("\x1b[A")                     # a cursor move of stacked bars: dropped
+    lines.write("\rrelearn: 120/120")
+    lines.write("\n")
+    text = out.getvalue()
+    assert "\r" not in text and "\x1b" not in text and text.endswith("relearn: 120/120\n")
+    got = text.splitlines()
+    assert got[0] == "relearn: 0/120" and len(got) == 6 + 1, got   # at 0, 10, .., 50 s and the end
+    lines.write("\rrelearn: 120/120")
+    lines.write("\n")
+    assert out.getvalue() == text             # the same state is not repeated
+
+
+def test_a_bar_to_a_terminal_is_tqdms_own(monkeypatch):
+    import io
+
+    from learner.progress import progress_bar
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty, log = Tty(), io.StringIO()
+    with progress_bar(total=3, desc="t", stream=tty) as bar:
+        bar.update(3)
+    with progress_bar(total=3, desc="l", stream=log) as bar:
+        bar.update(3)
+    assert "\r" in tty.getvalue() and "\r" not in log.getvalue()
+    assert log.getvalue().splitlines()[-1].startswith("l: 100%")
+
+
+def test_sweep_with_stderr_to_a_file_writes_a_few_lines_and_no_carriage_return(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    grid = tmp_path / "grid.toml"
+    grid.write_text('controllers = ["kw2"]\nwinds = ["step:8"]\nseeds = [1, 2, 3, 4, 5, 6]\n'
+                    "duration_s = 5\n")
+    err = tmp_path / "stderr.txt"
+    with open(err, "w") as f:
+        done = subprocess.run([sys.executable, "-m", "bench", "sweep", "--grid", str(grid),
+                               "--out", str(tmp_path / "o"), "--workers", "2"], stderr=f,
+                              stdout=subprocess.PIPE, timeout=300, env=dict(os.environ))
+    assert done.returncode == 0
+    text = err.read_text()
+    bar = [line for line in text.splitlines() if line.startswith("sweep")]
+    assert "\r" not in text and 1 <= len(bar) <= 2 + 300 // 10, text
+    assert bar[-1].startswith("sweep: 100%") and "6/6" in bar[-1]

@@ -77,12 +77,9 @@ def _engine_words(args: argparse.Namespace) -> list[str]:
 
 
 def _bar(total: int, desc: str, unit: str, off: bool):
-    import sys
+    from learner.progress import progress_bar
 
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, disable=off,
-                dynamic_ncols=True)
+    return progress_bar(total=total, desc=desc, unit=unit, disable=off)
 
 
 def run_make(args: argparse.Namespace) -> int:

@@ -39,11 +39,10 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from tqdm import tqdm
-
     from bench.commands.common import spec_files
     from learner.campaigns.sweep import check_out, load_grid, sweep
     from learner.campaigns.sweep_report import summarise, write_summary
+    from learner.progress import progress_bar
 
     grid = load_grid(args.grid)
     out = Path(args.out)
@@ -51,8 +50,8 @@ def run(args: argparse.Namespace) -> int:
     with writing([Output("--out", out, "dir", writes=OUT_FILES)], inputs):
         check_out(out, grid)  # before Ray starts (seconds), not only in sweep()
         with engine_from_args(args) as engine:
-            bar = tqdm(total=len(grid.rows()), desc="sweep", unit="run", file=sys.stderr,
-                       disable=args.no_progress, dynamic_ncols=True)
+            bar = progress_bar(total=len(grid.rows()), desc="sweep", unit="run",
+                               disable=args.no_progress)
             try:
                 def progress(done: int, todo: int) -> None:
                     bar.n = len(grid.rows()) - todo + done

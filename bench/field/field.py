@@ -11,13 +11,10 @@ why the push rides on the next run: docs/cli.md "bench field"."""
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-
-from tqdm import tqdm
 
 from bench.field.field_heldout import HeldOut, check_heldout_s
 from bench.orchestration.runner import run_bench
@@ -28,6 +25,7 @@ from dbc.bus import BusConfig, resolve_bus
 from dbc.errors import SpecError
 from learner.logs.logwindows import DT_TICK_S
 from learner.mh.train import check_mh_settings, check_training_winds
+from learner.progress import progress_bar
 from learner.relearn.relearn import MAX_VERSION, RelearnConfig, load_input_theta, relearn
 from plant_emulator.params import PlantParams, check_duration, check_seed
 from plant_emulator.winds.wind import parse_wind
@@ -230,8 +228,7 @@ def run_field(cfg: FieldConfig, plan: Plan,
     A progress bar over the rounds on stderr unless ``cfg.progress`` is False."""
     t0 = time.perf_counter()
     cfg.out.mkdir(parents=True, exist_ok=True)
-    bar = tqdm(total=cfg.rounds, desc="field", unit="round", file=sys.stderr,
-               disable=not cfg.progress, dynamic_ncols=True)
+    bar = progress_bar(total=cfg.rounds, desc="field", unit="round", disable=not cfg.progress)
     try:
         bar.set_postfix_str("held-out reference (kw2, start, oracle)")
         heldout = HeldOut(plan.heldout_wind, cfg.heldout_s, cfg.plant, cfg.seed)

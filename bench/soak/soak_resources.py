@@ -5,12 +5,12 @@ growth from the baseline to the end."""
 from __future__ import annotations
 
 import os
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from controller.c.build import CACHE as C_NODE_CACHE
+from learner.progress import progress_bar
 
 SAMPLE_EVERY_S = 60.0      # resource sample period [simulated s], at most (run / 100 if shorter)
 
@@ -93,16 +93,14 @@ class TickMonitor:
     """
 
     def __init__(self, n_ticks: int, dt_s: float, threads: bool, progress: bool = True):
-        from tqdm import tqdm
-
         self.n_ticks, self.dt_s, self.threads = n_ticks, dt_s, threads
         self.every = max(1, min(int(round(SAMPLE_EVERY_S / dt_s)), n_ticks // 100))
         self.samples: list[Sample] = []
         self._next_sample = 0
         self._last_sampled = -1
         self._t0 = time.perf_counter()
-        self.bar = tqdm(total=round(n_ticks * dt_s), unit="sim-s", desc="soak", file=sys.stderr,
-                        disable=not progress, mininterval=1.0, dynamic_ncols=True)
+        self.bar = progress_bar(total=round(n_ticks * dt_s), unit="sim-s", desc="soak",
+                                disable=not progress, mininterval=1.0)
 
     def __call__(self, k: int) -> None:
         done_s = round(min(k + 1, self.n_ticks) * self.dt_s)

@@ -22,10 +22,10 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from controller.ddpg.actor import ACTOR_POLICY, OBS_OFFSET, OBS_SCALE, layers_policy
 from learner.ddpg.gym_env import ENV_ID, VAWTEnv
+from learner.progress import progress_bar
 from learner.sim.simulator import Scenario
 from plant_emulator.plant import NumericalFailure
 
@@ -117,9 +117,8 @@ class EpisodeBudget(BaseCallback):
         self.validations: list[dict] = []
         self.best: tuple[float, list] | None = None
         self.t0 = time.perf_counter()
-        self.bar = (tqdm(total=cfg.episodes, desc="train ddpg", unit="ep", file=sys.stderr,
-                         dynamic_ncols=True, mininterval=0.5 if sys.stderr.isatty() else 15.0)
-                    if cfg.progress else None)
+        self.bar = (progress_bar(total=cfg.episodes, desc="train ddpg", unit="ep",
+                                 mininterval=0.5) if cfg.progress else None)
         self._return = 0.0
 
     def _on_step(self) -> bool:

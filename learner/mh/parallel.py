@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-import sys
 import time
 from typing import Callable
 
@@ -19,6 +18,7 @@ import numpy as np
 
 from learner.engine.engine import Engine, LocalPool, current
 from learner.mh.mh import Chain, run_chain
+from learner.progress import progress_bar
 
 _COUNTS = None  # shared iteration counters (inherited by forked workers; None on Ray's)
 
@@ -69,10 +69,7 @@ def run_chains(make_target: Callable[[], Callable], theta0: np.ndarray, n_iter: 
         target.scenarios[0].run(target.policy_factory(np.asarray(theta0, dtype=float)))
     bar = None
     if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_iter * n_chains, desc=desc, unit="it", file=sys.stderr,
-                   dynamic_ncols=True, mininterval=0.5 if sys.stderr.isatty() else 15.0)
+        bar = progress_bar(total=n_iter * n_chains, desc=desc, unit="it", mininterval=0.5)
 
     def refresh() -> None:
         if bar is not None:

@@ -8,13 +8,13 @@ policy. Results are the metrics dicts of :meth:`learner.sim.simulator.Scenario.r
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 
 import numpy as np
 
 from controller.policies import rbf_policy
 from learner.engine.engine import Engine, current
+from learner.progress import progress_bar
 from learner.sim.simulator import TRACE_COLUMNS, Scenario
 from plant_emulator.params import PlantParams
 
@@ -74,10 +74,7 @@ def evaluate(cases: list[Case], processes: int | None = None, progress: bool = T
     jobs = [cases[k:k + chunk] for k in range(0, len(cases), chunk)]
     bar = None
     if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(cases), desc=desc, unit="run", file=sys.stderr, dynamic_ncols=True,
-                   mininterval=0.5 if sys.stderr.isatty() else 15.0)
+        bar = progress_bar(total=len(cases), desc=desc, unit="run", mininterval=0.5)
     out: list = [None] * len(jobs)
     try:
         for k, metrics in engine.run(_run_cases, jobs, poll=None if bar is None else bar.refresh):
