@@ -256,3 +256,61 @@ def test_sweep_with_stderr_to_a_file_writes_a_few_lines_and_no_carriage_return(t
     bar = [line for line in text.splitlines() if line.startswith("sweep")]
     assert "\r" not in text and 1 <= len(bar) <= 2 + 300 // 10, text
     assert bar[-1].startswith("sweep: 100%") and "6/6" in bar[-1]
+
+
+# ---- the C node builds into the user's cache folder, not the checkout ---------------------------
+
+def test_the_cache_folder_is_the_users_and_overridable(monkeypatch, tmp_path):
+    from pathlib import Path
+
+    from controller.c.build import ROOT, cache_dir
+    from plant_emulator import cache_home
+
+    monkeypatch.delenv("VAWT_CACHE_DIR", raising=False)
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert cache_dir() == tmp_path / "home" / ".cache" / "vawt-bench" / "cnode"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_home() == tmp_path / "xdg" / "vawt-bench"
+    monkeypatch.setenv("VAWT_CACHE_DIR", str(tmp_path / "mine"))
+    assert cache_dir() == tmp_path / "mine" / "cnode"
+    assert ROOT not in cache_dir().parents and Path(ROOT / ".cache") not in cache_dir().parents
+
+
+def test_the_c_node_builds_into_vawt_cache_dir(monkeypatch, tmp_path):
+    import shutil
+
+    from controller.c.build import ensure_built
+
+    if shutil.which("gcc") is None:
+        pytest.skip("no gcc here")
+    monkeypatch.setenv("VAWT_CACHE_DIR", str(tmp_path / "cache"))
+    build = ensure_built.__wrapped__()          # not the lru_cache of this process's build
+    assert build.folder.parent == tmp_path / "cache" / "cnode" and build.node.exists()
+
+
+def test_an_unwritable_cache_folder_says_so_in_one_line(monkeypatch, tmp_path):
+    import shutil
+
+    from controller.c.build import ensure_built
+
+    if shutil.which("gcc") is None:
+        pytest.skip("no gcc here")
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    monkeypatch.setenv("VAWT_CACHE_DIR", str(blocker / "cache"))  # under a file: no folder
+    with pytest.raises(RuntimeError, match="cannot create the cache folder .*VAWT_CACHE_DIR"):
+        ensure_built.__wrapped__()
+
+
+def test_the_guest_finds_the_hosts_c_node_builds(tmp_path, monkeypatch):
+    from bench.guest.guest import guest_env
+    from controller.c.build import cache_dir
+
+    monkeypatch.setenv("VAWT_CACHE_DIR", str(tmp_path / "c"))
+    env = guest_env(tmp_path)
+    assert env["VAWT_CACHE_DIR"] == str((tmp_path / "c").resolve())
+    assert env["HOME"] == "/root"      # the guest's own home would miss the host's builds
+    monkeypatch.setenv("VAWT_CACHE_DIR", env["VAWT_CACHE_DIR"])
+    assert cache_dir() == (tmp_path / "c" / "cnode").resolve()

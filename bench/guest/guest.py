@@ -37,6 +37,7 @@ from bench.guest.guest_image import (
     prepare,
     say,
 )
+from plant_emulator import CACHE_ENV, cache_home
 
 RUNS_DIR = CACHE_DIR / "runs"
 CONSOLE = "bench-vm-console.log"  # the guest's console, kept in the output folder
@@ -114,6 +115,7 @@ def guest_env(out_dir: Path) -> dict[str, str]:
         GUEST_ENV: "1",
         OUT_ENV: str(out_dir),
         **numba_env(),
+        CACHE_ENV: str(cache_home().resolve()),  # the host's C node builds (the pre-warm's)
     }
     env.update({k: os.environ[k] for k in FORWARDED_ENV if k in os.environ})
     return env

@@ -9,7 +9,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from controller.c.build import CACHE as C_NODE_CACHE
+from controller.c.build import cache_dir
 from learner.progress import progress_bar
 
 SAMPLE_EVERY_S = 60.0      # resource sample period [simulated s], at most (run / 100 if shorter)
@@ -70,9 +70,10 @@ def parent_pid(pid: int) -> int | None:
 
 def is_c_node(program: str) -> bool:
     """True for the C controller node's program: controller.c.child replaces itself (execv)
-    with the build's ``.cache/cnode/<build>/node``, so its argv[0] is that path."""
+    with the build's ``<cache>/cnode/<build>/node`` (controller.c.build.cache_dir), so its argv[0]
+    is that path."""
     path = Path(program)
-    return path.name == "node" and path.parent.parent == C_NODE_CACHE
+    return path.name == "node" and path.parent.parent == cache_dir()
 
 
 def read_resources(pid: int) -> tuple[float, int] | None:

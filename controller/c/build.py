@@ -4,9 +4,11 @@
 ``sanitize``, the ASan + UBSan build, making it first if needed: ``gen/vawt.h`` and
 ``gen/vawt.c`` by ``cantools generate_c_source`` of dbc/vawt.dbc (:func:`codec_command`; never
 edited, never committed), ``gen/vawt_calib.h`` by ``python -m controller.c.calib`` (the Python
-controller's numbers), then gcc. Each build lives in ``.cache/cnode/`` in a folder named for a
-hash of its inputs (:func:`input_hash`), so a stale build is never used; it is made in a
-temporary folder and renamed into place. A failed gcc or calibration raises RuntimeError with
+controller's numbers), then gcc. Each build lives in the user's cache folder, :func:`cache_dir`
+(``cnode/`` of :func:`plant_emulator.cache_home`: $VAWT_CACHE_DIR, else $XDG_CACHE_HOME/vawt-bench,
+never the checkout, which may be read-only or an installed package), in a folder named for a hash
+of its inputs (:func:`input_hash`), so a stale build is never used; it is made in a temporary
+folder and renamed into place. A failed gcc or calibration raises RuntimeError with
 its output. docs/c-controller.md "Build"."""
 
 from __future__ import annotations
@@ -25,10 +27,10 @@ from pathlib import Path
 import cantools
 
 from dbc.database import DBC_PATH
+from plant_emulator import CACHE_ENV, cache_home
 
 SRC = Path(__file__).resolve().parent
 ROOT = SRC.parents[1]
-CACHE = ROOT / ".cache" / "cnode"
 # the core (portable C99, no heap), then the POSIX host support
 CORE = ("vawt_ctl.c", "vawt_e2e.c", "vawt_sha256.c", "vawt_param.c", "vawt_node.c")
 HOST = ("vawt_host.c",)
@@ -67,6 +69,11 @@ class Build:
     def codec(self) -> list[Path]:
         """The generated codec, gen/vawt.h and gen/vawt.c."""
         return [self.folder / "gen" / "vawt.h", self.folder / "gen" / "vawt.c"]
+
+
+def cache_dir() -> Path:
+    """Where the builds live: ``cnode/`` in the project's cache folder (read at each call)."""
+    return cache_home() / "cnode"
 
 
 def codec_command(out_dir: Path) -> list[str]:
@@ -131,12 +138,17 @@ def ensure_built(sanitize: bool = False) -> Build:
     """The build for these sources (made now if there is none): plain, or with
     AddressSanitizer and UndefinedBehaviorSanitizer."""
     flags = SANITIZE if sanitize else CFLAGS
-    folder = CACHE / f"{'san' if sanitize else 'opt'}-{input_hash(flags)}"
+    cache = cache_dir()
+    folder = cache / f"{'san' if sanitize else 'opt'}-{input_hash(flags)}"
     if (folder / "harness").exists():
         return Build(folder)
     gen_from = ensure_built().folder / "gen" if sanitize else None  # the same generated files
-    CACHE.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=CACHE))
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RuntimeError(f"C node build: cannot create the cache folder {cache} "
+                           f"({exc.strerror or exc}; set ${CACHE_ENV})") from None
+    tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=cache))
     try:
         _compile(tmp, flags, gen_from)
         try:
@@ -146,7 +158,7 @@ def ensure_built(sanitize: bool = False) -> Build:
                 raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    for old in CACHE.glob(f"{folder.name.split('-')[0]}-*"):  # builds of older sources
+    for old in cache.glob(f"{folder.name.split('-')[0]}-*"):  # builds of older sources
         if old != folder:
             shutil.rmtree(old, ignore_errors=True)
     return Build(folder)

@@ -65,7 +65,7 @@ def main() -> int:
         program = ensure_built().node
     except SpecError as exc:
         return _error(str(exc))
-    except (OSError, RuntimeError) as exc:  # no gcc, a failed compile, an unwritable .cache
+    except (OSError, RuntimeError) as exc:  # no gcc, a failed compile, an unwritable cache
         return _error(f"the C node cannot be built: {str(exc).strip().splitlines()[0]}")
     try:
         os.execv(program, [str(program), *args])  # replaces this process: no return

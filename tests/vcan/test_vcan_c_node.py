@@ -57,7 +57,7 @@ pytestmark = pytest.mark.timeout(RUN_TIMEOUT_S + 60.0)
 
 def c_node_pid(parent: int) -> int | None:
     """The PID of the C node among the children of ``parent`` (after its exec the process runs
-    the built program ``.cache/cnode/.../node``)."""
+    the built program ``<cache>/cnode/.../node``, controller.c.build.cache_dir)."""
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
