@@ -229,7 +229,8 @@ FLAGS = {"iterations": "--iterations", "chains": "--chains", "step": "--step", "
          "twin": "--twin", "out": "--out", "report": "--report", "init": "--init",
          "allow_evaluation_winds": "--allow-evaluation-winds", "policy": "--policy",
          "nodes": "--nodes", "interface": "--interface", "channel": "--channel",
-         "address": "--ray-address", "gusts": "--gusts"}
+         "address": "--ray-address", "gusts": "--gusts",
+         "accept_unidentified_twin": "--accept-unidentified-twin"}
 
 
 def with_flags(message: str) -> str:

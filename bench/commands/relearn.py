@@ -57,6 +57,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                    help="report directory (default OUT without .json + .report)")
     p.add_argument("--allow-evaluation-winds", action="store_true",
                    help="accept logs of random winds with seeds < 1000 (reserved for evaluation)")
+    p.add_argument("--accept-unidentified-twin", action="store_true",
+                   help="relearn on an identified twin even when it is not identified (a knob "
+                        "at its range limit, an SE above its limit, logs that disagree)")
     p.add_argument("--processes", type=positive_int, default=None)
     add_engine_args(p, workers=False)
     p.add_argument("--no-progress", action="store_true")
@@ -81,7 +84,7 @@ def _command(args: argparse.Namespace) -> str:
             parts += [f"--{name.replace('_', '-')}", str(value)]
     if args.engine != "local":
         parts += ["--engine", args.engine]
-    for flag in ("adaptive", "allow_evaluation_winds"):
+    for flag in ("adaptive", "allow_evaluation_winds", "accept_unidentified_twin"):
         if getattr(args, flag):
             parts.append(f"--{flag.replace('_', '-')}")
     return shlex.join(parts)
@@ -120,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
         q=args.q, step=args.step, adaptive=args.adaptive, noise=args.noise == "on",
         plant=args.plant, twin=args.twin, smoothing=args.smoothing, max_windows=args.max_windows,
         report=args.report, allow_evaluation_winds=args.allow_evaluation_winds,
-        processes=args.processes, progress=not args.no_progress, command=_command(args))
+        accept_unidentified_twin=args.accept_unidentified_twin, processes=args.processes, progress=not args.no_progress, command=_command(args))
     outputs = [Output("--out", cfg.out), Output("--report", cfg.report_dir, "dir",
                                                  writes=REPORT_FILES),
                Output("--out's twin", cfg.twin_out)]

@@ -43,6 +43,7 @@ from learner.mh.train import (
 )
 from learner.relearn.relearn_files import check_writable, run_summary, write_atomic, write_report
 from learner.sim.reward import RewardSettings, RolloutTarget
+from learner.twin.identified import SE_LIMITS, identification_problems, per_run_fits
 from learner.twin.identify import identify
 from learner.twin.twin import PINNED_SE, Twin
 from plant_emulator.params import PlantParams
@@ -77,6 +78,7 @@ class RelearnConfig:
     max_windows: int | None = None
     report: str | None = None
     allow_evaluation_winds: bool = False
+    accept_unidentified_twin: bool = False  # relearn on a twin identification_problems refuses
     processes: int | None = None
     progress: bool = True
     command: str = ""
@@ -212,6 +214,7 @@ def relearn(cfg: RelearnConfig) -> dict:
         twin = identify(runs, [w for c in cut for w in c.windows], smoothing=cfg.smoothing,
                         seed=cfg.seed, command=cfg.command)
         warnings.extend(_unpinned(twin))
+        warnings.extend(_identified(cfg, runs, [w for c in cut for w in c.windows], twin))
     twin_wall = time.perf_counter() - t_twin
     if twin is None:
         plant = PlantParams.from_knobs(cfg.plant, noise=cfg.noise)
@@ -297,6 +300,26 @@ def relearn(cfg: RelearnConfig) -> dict:
         write_atomic(cfg.twin_out, twin.to_json().encode())
     write_atomic(Path(cfg.out), (json.dumps(theta_doc, indent=1) + "\n").encode())
     return report
+
+
+def _identified(cfg: RelearnConfig, runs: list[LoggedRun], windows: list[Window],
+                twin: Twin) -> list[str]:
+    """Refuse (SpecError) a twin that is not identified (learner.twin.identified), unless
+    ``accept_unidentified_twin``: then one warning. The check goes into the twin's fit record."""
+    t0 = time.perf_counter()
+    fits = per_run_fits(runs, windows, twin)
+    problems = identification_problems(twin, fits)
+    twin.fit["identification"] = {
+        "identified": not problems, "problems": problems, "se_limits": SE_LIMITS,
+        "per_run": fits, "accepted": bool(problems) and cfg.accept_unidentified_twin,
+        "wall_s": round(time.perf_counter() - t0, 3)}
+    if not problems:
+        return []
+    if not cfg.accept_unidentified_twin:
+        raise SpecError("the twin the logs give is not identified: " + "; ".join(problems)
+                        + " (nothing written; `accept_unidentified_twin` relearns on it anyway)")
+    return ["twin: not identified (relearned on it as `accept_unidentified_twin` asks): "
+            + "; ".join(problems)]
 
 
 def _unpinned(twin: Twin) -> list[str]:
