@@ -16,7 +16,7 @@ from bench.orchestration.spec import FAULT_ACTIONS
 from bench.soak.soak import soak
 from bench.soak.soak_faults import command_accounting, fault_plan
 from bench.soak.soak_resources import Sample, baseline_s, is_c_node, resource_growth
-from controller.c.build import CACHE
+from controller.c.build import cache_dir
 from dbc.bus import resolve_bus
 
 CLI_KEYS = ("sim_hours", "wall_s", "rss_growth_mb", "fd_growth", "commands_lost",
@@ -193,6 +193,7 @@ def test_cli_unwritable_out_is_one_line_exit_2(tmp_path):
 def test_the_c_node_process_is_told_by_its_program_path():
     """After controller.c.child's execv the C node's argv[0] is the build's program; the
     resource sampler names such a child ``controller:PID`` (bench/soak/soak_resources.py)."""
-    assert is_c_node(str(CACHE / "0123abcd-x" / "node"))
-    assert not is_c_node(str(CACHE / "node")) and not is_c_node(sys.executable)
-    assert not is_c_node(str(CACHE / "0123abcd-x" / "harness"))
+    cache = cache_dir()  # the user's cache folder, never the checkout's .cache
+    assert is_c_node(str(cache / "0123abcd-x" / "node"))
+    assert not is_c_node(str(cache / "node")) and not is_c_node(sys.executable)
+    assert not is_c_node(str(cache / "0123abcd-x" / "harness"))
