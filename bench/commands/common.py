@@ -200,7 +200,8 @@ FLAGS = {"iterations": "--iterations", "chains": "--chains", "step": "--step", "
          "episodes": "--episodes", "episode_s": "--episode-seconds", "tau": "--tau",
          "noise_min": "--noise-min", "n_steps": "--n-steps", "cut_in_rad_s": "--cut-in",
          "cut_full_rad_s": "--cut-full", "count_ke": "--count-ke", "reward": "--reward",
-         "inputs": "--inputs"}
+         "inputs": "--inputs",
+         "accept_unidentified_twin": "--accept-unidentified-twin"}
 
 
 def with_flags(message: str) -> str:
