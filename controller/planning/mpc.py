@@ -48,7 +48,7 @@ class MpcSettings:
     def __post_init__(self) -> None:
         checks = (
             (self.horizon > 0 and math.isfinite(self.horizon), "horizon must be > 0 s"),
-            (self.stage >= 1, "stage must be >= 1 control period"),
+            (1 <= self.stage <= MAX_REPLAN, f"stage must be within 1 .. {MAX_REPLAN} periods"),
             (1 <= self.replan <= MAX_REPLAN, f"replan must be within 1 .. {MAX_REPLAN} periods"),
             (0.01 <= self.domega <= 5.0, "domega must be within 0.01 .. 5 rad/s"),
             (0.01 <= self.dcurrent <= 5.0, "dcurrent must be within 0.01 .. 5 A"),
@@ -87,9 +87,10 @@ def parse_mpc(spec: str) -> MpcSettings:
                             f"{'whole number' if whole else 'number'}") from None
     settings = MpcSettings(**kw)
     plant = PlantParams()
-    n_stages = _n_stages(settings, plant)
-    if n_stages > MAX_STAGES:
+    # compared as a float first: a horizon of 1e308 s is finite, its stage count is not
+    if not settings.horizon / (settings.stage * plant.dt_control_s) < MAX_STAGES + 0.5:
         raise SpecError(f"controller 'mpc': horizon / stage is more than {MAX_STAGES} DP stages")
+    n_stages = _n_stages(settings, plant)
     if n_stages * settings.stage < settings.replan:
         raise SpecError("controller 'mpc': the horizon must cover the replan interval")
     nodes = solve_nodes(settings, plant)
