@@ -263,39 +263,58 @@ MEMORY_SHARE = 0.8          # a run may use at most this share of MemAvailable
 MEMORY_FALLBACK_MB = 4096.0  # assumed available where /proc/meminfo cannot be read
 
 
-def mem_available_mb() -> float:
-    """MemAvailable of this machine [MB] (MEMORY_FALLBACK_MB where it cannot be read)."""
+def _meminfo_mb(key: str) -> float:
+    """/proc/meminfo's ``key`` (MemAvailable, MemTotal) [MB], MEMORY_FALLBACK_MB if unreadable."""
     try:
         with open("/proc/meminfo") as f:
             for line in f:
-                if line.startswith("MemAvailable:"):
+                if line.startswith(key + ":"):
                     return int(line.split()[1]) / 1024.0
     except (OSError, ValueError, IndexError):
         pass
     return MEMORY_FALLBACK_MB
 
 
+def mem_available_mb() -> float:
+    """MemAvailable of this machine [MB] (MEMORY_FALLBACK_MB where it cannot be read)."""
+    return _meminfo_mb("MemAvailable")
+
+
+def mem_total_mb() -> float:
+    """MemTotal of this machine [MB] (MEMORY_FALLBACK_MB where it cannot be read)."""
+    return _meminfo_mb("MemTotal")
+
+
 def check_memory(need_mb: float, what: str, detail: str) -> None:
     """SpecError (one line) unless ``need_mb`` fits in MEMORY_SHARE of MemAvailable."""
     avail_mb = mem_available_mb()
     if not need_mb <= MEMORY_SHARE * avail_mb:
-        raise SpecError(f"{what} needs about {need_mb / 1024:.3g} GiB of memory ({detail}); this "
-                        f"machine has {avail_mb / 1024:.1f} GiB available")
+        need = (f"about {need_mb / 1024:.3g} GiB of memory" if math.isfinite(need_mb) else
+                "more memory than a float can count")  # e.g. 1e308 minutes
+        raise SpecError(f"{what} needs {need} ({detail}); this machine has "
+                        f"{avail_mb / 1024:.1f} GiB available")
 
 
-def check_duration(duration_s: object, what: str = "duration", copies: int = 1) -> float:
-    """``duration_s`` [s] as a float if it is a finite number > 0 whose run fits in memory
-    (RUN_MB_PER_SIM_HOUR per simulated hour and per ``copies`` of the scenario, within
-    MEMORY_SHARE of MemAvailable), else SpecError naming ``what``."""
+UNIT_S = {"s": 1.0, "min": 60.0, "h": 3600.0}   # the units a duration is given in
+UNIT_NAMES = {"s": "seconds", "min": "minutes", "h": "hours"}
+
+
+def check_duration(duration: object, what: str = "duration", copies: int = 1,
+                   unit: str = "s") -> float:
+    """``duration`` [``unit``: "s", "min" or "h"] as seconds if it is a finite number > 0 whose
+    run fits in memory (RUN_MB_PER_SIM_HOUR per simulated hour and per ``copies`` of the
+    scenario, within MEMORY_SHARE of MemAvailable), else SpecError naming ``what`` in ``unit``."""
     try:
-        value = float(duration_s)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise SpecError(f"{what} must be a positive number of seconds, "
-                        f"got {duration_s!r}") from None
+        value = float(duration)  # type: ignore[arg-type]
+    except (TypeError, ValueError, OverflowError):
+        raise SpecError(f"{what} must be a positive number of {UNIT_NAMES[unit]}, "
+                        f"got {duration!r}") from None
     if not (math.isfinite(value) and value > 0):
-        raise SpecError(f"{what} must be a positive number of seconds, got {duration_s!r}")
-    check_memory(value / 3600.0 * RUN_MB_PER_SIM_HOUR * copies, f"{what} {value:g} s",
+        raise SpecError(f"{what} must be a positive number of {UNIT_NAMES[unit]}, "
+                        f"got {duration!r}")
+    check_memory(value * UNIT_S[unit] / 3600.0 * RUN_MB_PER_SIM_HOUR * copies,
+                 f"{what} {value:g} {unit}",
                  f"{RUN_MB_PER_SIM_HOUR:.0f} MB per simulated hour"
                  + (f" and scenario copy, {copies} copies" if copies != 1 else "")
                  + ": the 1 ms wind and its temporaries, the noise draws")
-    return value
+    return value * UNIT_S[unit]

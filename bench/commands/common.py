@@ -20,11 +20,12 @@ from pathlib import Path
 
 from bench.commands.output_lock import locked
 from dbc.errors import SpecError
-from plant_emulator.params import PlantParams, check_seed
+from plant_emulator.params import PlantParams, check_duration, check_seed
 
 
-def positive_number(unit: str):
-    """An argparse type: a finite number > 0 of ``unit`` (e.g. "s", "simulated hours")."""
+def positive_number(unit: str, most: float | None = None):
+    """An argparse type: a finite number > 0 of ``unit`` (e.g. "s", "simulated hours"), at most
+    ``most`` if given."""
 
     def parse(text: str) -> float:
         try:
@@ -33,12 +34,29 @@ def positive_number(unit: str):
             raise argparse.ArgumentTypeError(f"'{text}' is not a number ({unit})") from None
         if not math.isfinite(value) or value <= 0:
             raise argparse.ArgumentTypeError(f"must be > 0 {unit}, got {text}")
+        if most is not None and value > most:
+            raise argparse.ArgumentTypeError(f"must be at most {most:g} {unit}, got {text}")
         return value
 
     return parse
 
 
 positive_seconds = positive_number("s")
+# a wall-clock wait (--lockstep-timeout, --wait, --timeout): at most a day, far below what the
+# clocks and timers beneath take (threading.TIMEOUT_MAX, time_t), so it never overflows there
+WAIT_MAX_S = 86_400.0
+wait_seconds = positive_number("s", most=WAIT_MAX_S)
+
+
+def simulated_minutes(text: str) -> float:
+    """An argparse type: simulated minutes, a finite number > 0 whose run fits in memory
+    (plant_emulator.params.check_duration), named in minutes (1e308 minutes is no inf seconds)."""
+    value = positive_number("simulated minutes")(text)
+    try:
+        check_duration(value, "a run of", unit="min")
+    except SpecError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return value
 
 
 def seed_number(text: str) -> int:

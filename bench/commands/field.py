@@ -15,16 +15,14 @@ import argparse
 from bench.commands.common import (
     Output,
     positive_int,
-    positive_number,
     positive_seconds,
     seed_number,
+    simulated_minutes,
+    wait_seconds,
     writing,
 )
 from bench.commands.options import add_bus_args, add_key_file_arg, add_live_args, add_relearn_args
 from bench.live.live_address import listen_address
-
-positive_minutes = positive_number("simulated minutes")
-
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("field", help="the field loop: run, identify, relearn, push, "
@@ -35,7 +33,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         "(default nominal)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--rounds", type=int, default=4, help="rounds (default 4)")
-    p.add_argument("--round-minutes", type=positive_minutes, default=15.0, metavar="M",
+    p.add_argument("--round-minutes", type=simulated_minutes, default=15.0, metavar="M",
                    help="simulated minutes per round, rounded to 10 ms (default 15)")
     p.add_argument("--wind", default="dryden:seed=4000", metavar="SPEC",
                    help="the field wind; a Dryden or Kaimal seed advances by one per round; "
@@ -54,7 +52,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--processes", type=positive_int, default=None,
                    help="relearning worker processes (default automatic)")
     add_bus_args(p, "python-can interface (default virtual)")
-    p.add_argument("--lockstep-timeout", type=positive_seconds, default=1.0, metavar="S",
+    p.add_argument("--lockstep-timeout", type=wait_seconds, default=1.0, metavar="S",
                    help="wall seconds the plant waits for a tick's command (default 1)")
     add_live_args(p)
     p.add_argument("--no-progress", action="store_true")

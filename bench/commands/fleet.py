@@ -16,7 +16,14 @@ from __future__ import annotations
 
 import argparse
 
-from bench.commands.common import Output, positive_int, positive_number, seed_number, writing
+from bench.commands.common import (
+    Output,
+    positive_int,
+    positive_number,
+    seed_number,
+    simulated_minutes,
+    writing,
+)
 from bench.commands.engines import engine_from_args
 from bench.commands.extras import needs_extra
 from bench.commands.options import add_engine_args, add_relearn_args
@@ -35,7 +42,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     make.add_argument("--turbines", type=positive_int, required=True, metavar="N")
     make.add_argument("--out", required=True, metavar="DIR")
     make.add_argument("--seed", type=seed_number, default=1, help="the fleet's seed (1)")
-    make.add_argument("--minutes", type=positive_number("simulated minutes"), default=10.0,
+    make.add_argument("--minutes", type=simulated_minutes, default=10.0,
                       metavar="M", help="simulated minutes per turbine (default 10)")
     add_engine_args(make)
     make.add_argument("--no-progress", action="store_true")

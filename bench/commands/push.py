@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bench.commands.common import positive_seconds, print_metrics
+from bench.commands.common import print_metrics, wait_seconds
 from bench.commands.options import KEY_FILE_HELP, add_bus_args, add_key_file_arg
 
 
@@ -27,7 +27,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_key_file_arg(parser, KEY_FILE_HELP + "; none: the block goes unauthenticated")
     parser.add_argument("--version-check", action="store_true",
                         help="wait for CtrlStatus to report the pushed ParamVersion")
-    parser.add_argument("--wait", type=positive_seconds, default=2.0, metavar="S",
+    parser.add_argument("--wait", type=wait_seconds, default=2.0, metavar="S",
                         help="--version-check: wall seconds to wait (default 2)")
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
     parser.set_defaults(func=run)

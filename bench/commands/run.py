@@ -21,9 +21,9 @@ import sys
 from bench.commands.common import (
     Output,
     interrupt_status,
-    positive_seconds,
     print_metrics,
     spec_files,
+    wait_seconds,
     writing,
 )
 from bench.commands.options import (
@@ -48,7 +48,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--log", metavar="FILE.mcap",
                         help="record the bus to FILE.mcap (bench/recorder/recorder.py)")
     add_nodes_arg(parser)
-    parser.add_argument("--lockstep-timeout", type=positive_seconds, default=LOCKSTEP_TIMEOUT_S,
+    parser.add_argument("--lockstep-timeout", type=wait_seconds, default=LOCKSTEP_TIMEOUT_S,
                         metavar="S", help="lockstep: wall seconds the plant waits for a tick's "
                         f"command (default {LOCKSTEP_TIMEOUT_S:g}; raise it on slow machines)")
     add_key_file_arg(parser)

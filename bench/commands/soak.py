@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bench.commands.common import positive_number, positive_seconds, seed_number
+from bench.commands.common import positive_number, seed_number, wait_seconds
 from bench.commands.options import add_bus_args, add_key_file_arg, add_live_args, add_nodes_arg
 from bench.live.live_address import listen_address
 from dbc.protocol import LOCKSTEP_TIMEOUT_S
@@ -42,7 +42,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="sensor-noise seed (default 1)")
     add_bus_args(parser, "python-can interface (as bench run)")
     add_nodes_arg(parser)
-    parser.add_argument("--lockstep-timeout", type=positive_seconds, default=LOCKSTEP_TIMEOUT_S,
+    parser.add_argument("--lockstep-timeout", type=wait_seconds, default=LOCKSTEP_TIMEOUT_S,
                         metavar="S", help="wall seconds the plant waits for a tick's command "
                                           f"(default {LOCKSTEP_TIMEOUT_S:g})")
     add_key_file_arg(parser)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.commands.common import after_dashes, positive_seconds
+from bench.commands.common import after_dashes, wait_seconds
 from bench.guest import guest
 from dbc.errors import SpecError
 
@@ -25,7 +25,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=f"example: {EXAMPLE}",
     )
-    parser.add_argument("--timeout", type=positive_seconds, default=guest.DEFAULT_TIMEOUT_S, metavar="S",
+    parser.add_argument("--timeout", type=wait_seconds, default=guest.DEFAULT_TIMEOUT_S, metavar="S",
                         help="kill the guest after S seconds, boot included (default %(default)g)")
     parser.add_argument("--mem", type=int, default=guest.DEFAULT_MEM_MB, metavar="M",
                         help="guest memory in MiB (default %(default)d)")

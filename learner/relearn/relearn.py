@@ -45,7 +45,7 @@ from learner.relearn.relearn_files import check_writable, run_summary, write_ato
 from learner.sim.reward import RewardSettings, RolloutTarget
 from learner.twin.identify import identify
 from learner.twin.twin import PINNED_SE, Twin
-from plant_emulator.params import PlantParams
+from plant_emulator.params import PlantParams, check_duration
 
 GUARD_SEEDS = (201, 202, 203)
 RELEARN_TAG = 10          # chain c of a run with seed s uses default_rng([s, RELEARN_TAG, c])
@@ -99,6 +99,7 @@ def _check(cfg: RelearnConfig) -> None:
         raise SpecError("`q` must be > 0")
     if not (np.isfinite(cfg.window_s) and cfg.window_s >= MIN_WINDOW_S):
         raise SpecError(f"`window_s` must be >= {MIN_WINDOW_S:g} s of simulated time")
+    check_duration(cfg.window_s, "`window_s`")  # a window is one rollout: it must fit in memory
     if abs(cfg.window_s / DT_TICK_S - round(cfg.window_s / DT_TICK_S)) > 1e-6:
         raise SpecError("`window_s` must be a whole number of 10 ms control ticks")
     if cfg.max_windows is not None and cfg.max_windows < 1:
