@@ -16,12 +16,28 @@ from bench.commands.common import (
 from dbc.errors import SpecError
 
 
+_entered: list[argparse.ArgumentParser] = []  # the parsers of one parse_args, outermost first
+
+
 class OneLineParser(argparse.ArgumentParser):
-    """ArgumentParser whose errors are a single line (no usage dump) and exit status 2."""
+    """ArgumentParser whose errors are a single line (no usage dump) and exit status 2; an
+    unrecognized argument is the error of the verb's parser (`bench perf: error: ...`), not the
+    top parser's (argparse collects the leftovers of every subparser at the top)."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        _entered.append(self)  # a verb's parser is entered after the parsers above it
+        return super().parse_known_args(args, namespace)
+
+    def parse_args(self, args=None, namespace=None):  # type: ignore[override]
+        _entered.clear()
+        namespace, extras = self.parse_known_args(args, namespace)
+        if extras:
+            _entered[-1].error(f"unrecognized arguments: {' '.join(extras)}")
+        return namespace
 
 
 def build_parser() -> argparse.ArgumentParser:
