@@ -173,10 +173,16 @@ def controller_key_file(arg: str | None) -> str | None:
     return key_file
 
 
+def pushed_file(key: ParamKey) -> CounterFile:
+    """The pusher's freshness store ``<key file>.pushed``; its ``read()`` checks the file
+    without spending a value (SpecError when it is bad)."""
+    return CounterFile(key.state_path(PUSHED_SUFFIX), "last_pushed_freshness")
+
+
 def next_freshness(key: ParamKey, now: float | None = None) -> int:
     """The pusher's next freshness, max(last pushed + 1, Unix time in s), recorded in
     ``<key file>.pushed`` before it is used (a failed send only skips a value)."""
-    pushed = CounterFile(key.state_path(PUSHED_SUFFIX), "last_pushed_freshness")
+    pushed = pushed_file(key)
     value = max(pushed.read() + 1, int(time.time() if now is None else now))
     if value > FRESHNESS_MAX:
         raise SpecError(f"freshness file {pushed.path}: the 32-bit freshness is used up "

@@ -35,7 +35,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bench.push import check_bus, load_block, push, succeeded, summary_line
-    from dbc.auth import KEY_ENV, key_file_from, load_key
+    from dbc.auth import KEY_ENV, key_file_from, load_key, pushed_file
     from dbc.bus import resolve_bus
 
     load_block(args.theta)  # bad input: one line, exit 2, before the bus is touched
@@ -43,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
     key = load_key(key_file) if key_file else None
     bus = resolve_bus(args.interface, args.channel)
     check_bus(bus, channel_given=bool(args.channel))
+    if key is not None:
+        pushed_file(key).read()  # a bad .pushed file: its one line comes before any notice
     if key is None:
         sys.stderr.write(f"bench push: no key (--key-file or {KEY_ENV}): the block goes "
                          "unauthenticated; a controller with a key rejects it (bad_tag)\n")

@@ -41,6 +41,10 @@ def validate(hours: float, wind: str, controller: str, plant: str, threads: bool
     check_memory(hours * RUN_MB_PER_SIM_HOUR * (1 if threads else 3), f"--hours {hours:g}",
                  f"{RUN_MB_PER_SIM_HOUR:.0f} MB per simulated hour and scenario copy: the 1 ms "
                  "wind and its temporaries, noise draws")
+    period_s = PlantParams().dt_control_s  # checked here, before the bus notice and the bar
+    if round(hours * 3600.0 / period_s) < 1:
+        raise SpecError(f"--hours {hours:g} is shorter than one control period "
+                        f"({period_s * 1e3:g} ms)")
     parse_wind(wind)
     if threads or not controller.strip().startswith(C_PREFIX):
         parse_controller(controller)   # a C node spec on thread nodes: its one-line refusal
