@@ -41,12 +41,21 @@ def read_json_document(path: Path, fail: Callable[[str], SpecError], kind: str,
         raise fail(exc.strerror or str(exc)) from None
     if len(data) > max_bytes:
         raise fail(f"larger than {max_bytes >> 20} MiB, not {kind}")
+    return json_document(data, fail, kind)
+
+
+def json_document(data: bytes | str, fail: Callable[[str], SpecError], kind: str) -> object:
+    """The JSON value of ``data`` (UTF-8 bytes or text) without repeated keys, or
+    ``fail(problem)`` when it is not UTF-8 or not such JSON (nested too deeply too): the one
+    rule of every JSON file the bench reads (theta, actor and TWIN files)."""
+    if isinstance(data, bytes):
+        try:
+            data = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise fail(f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})"
+                       ) from None
     try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise fail(f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})") from None
-    try:
-        return json.loads(text, object_pairs_hook=_no_duplicate_keys)
+        return json.loads(data, object_pairs_hook=_no_duplicate_keys)
     except json.JSONDecodeError as exc:
         raise fail(f"not JSON ({exc.msg} at line {exc.lineno})") from None
     except ValueError as exc:  # a repeated key

@@ -13,7 +13,6 @@ knob missing, unknown, non-finite or out of range raises SpecError, one line."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 
@@ -21,6 +20,7 @@ import numpy as np
 
 from controller.kernels import KIND_KW2
 from controller.policies import Policy
+from controller.thetas import json_document
 from dbc.errors import SpecError
 from plant_emulator.params import KNOB_RANGES, PlantParams, kw2_gain
 
@@ -31,18 +31,20 @@ TWIN_KNOBS = ("inertia", "friction", "cp_amp", "tsr_scale")   # a twin's knobs, 
 
 def finite_number(x: object) -> float | None:
     """``x`` as a float if it is a finite int or float (not a bool), else None."""
-    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
         return None
-    return float(x)
+    try:
+        value = float(x)
+    except OverflowError:  # an integer of hundreds of digits
+        return None
+    return value if math.isfinite(value) else None
 
 
 def twin_document(text: str | bytes, source: str) -> dict:
     """The JSON object of a TWIN file's text, format and version checked; SpecError (one line
     naming ``source``) otherwise."""
-    try:
-        doc = json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise SpecError(f"twin file {source}: not JSON ({str(exc).splitlines()[0]})") from None
+    doc = json_document(text, lambda problem: SpecError(f"twin file {source}: {problem}"),
+                        "a twin file")
     if not isinstance(doc, dict) or doc.get("format") != TWIN_FORMAT:
         raise SpecError(f"twin file {source}: not a twin file (expected a JSON object with "
                         f"\"format\": \"{TWIN_FORMAT}\")")

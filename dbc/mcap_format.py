@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import base64
 import math
+import os
 import re
 from pathlib import Path
 from typing import Any
@@ -50,7 +51,8 @@ def rotated_files(path: str | Path) -> list[Path]:
         (int(m.group(1)), p) for p in path.parent.glob(f"{path.stem}-*{path.suffix}")
         if (m := pattern.match(p.name))
     )
-    return ([path] if path.exists() else []) + [p for _, p in numbered]
+    # os.path.exists: False for a name the system refuses (too long), which its reader then names
+    return ([path] if os.path.exists(path) else []) + [p for _, p in numbered]
 
 
 # --------------------------------------------------------------------------------------------------

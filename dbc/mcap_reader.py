@@ -5,6 +5,7 @@ time range)``, which seeks only the chunks that hold the topic and the window). 
 killed writer has no summary, footer or closing magic; mcap's reader then reads garbage as a footer,
 so such a file is detected by its missing closing magic and read linearly with mcap's StreamReader
 (chunk CRCs checked) up to the last complete chunk: what is there is returned, nothing raised.
+A complete file damaged in the middle raises SpecError naming it (:func:`damaged_log`).
 
 Every function takes one path or a list of paths (a rotated set, in order: see
 ``dbc.mcap_format.rotated_files``) and returns records in log-time order. Time windows are half-open,
@@ -19,6 +20,7 @@ import io
 import json
 import logging
 import os
+import struct
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +32,9 @@ from mcap.exceptions import McapError
 from mcap.reader import McapReader, make_reader
 from mcap.records import Attachment, Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
+from zstandard import ZstdError
 
+from dbc.errors import SpecError
 from dbc.mcap_format import MAGIC, TOPIC_RAW, topic_for
 
 logger = logging.getLogger(__name__)
@@ -45,6 +49,21 @@ _NEW_BOUNDS = "starting_at" in inspect.signature(McapReader.iter_messages).param
 def _bounds(start_ns: int | None, end_ns: int | None) -> dict[str, int]:
     keys = ("starting_at", "ending_before") if _NEW_BOUNDS else ("start_time", "end_time")
     return {k: v for k, v in zip(keys, (start_ns, end_ns)) if v is not None}
+
+
+# what reading a damaged file raises: mcap's errors, a bad CRC, zstd's "Data corruption
+# detected" (zstandard.ZstdError), lz4's RuntimeError, torn records (struct, index, key errors),
+# garbage where JSON was (UnicodeDecodeError and JSONDecodeError are ValueErrors)
+LOG_DAMAGE: tuple[type[BaseException], ...] = (McapError, ValueError, struct.error, EOFError,
+                                               IndexError, KeyError, RuntimeError, ZstdError)
+
+
+def damaged_log(path: PathLike, exc: BaseException) -> SpecError:
+    """The one-line error of a log damaged in the middle: the file and what the reader hit."""
+    text = str(exc).splitlines()[0][:120] if str(exc) else ""
+    what = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    return SpecError(f"log {path}: damaged, cannot be read ({what}); a recorder's log is "
+                     "complete or cut short, never changed in the middle")
 
 
 def _as_paths(paths: Paths) -> list[Path]:
@@ -92,19 +111,25 @@ def _iter_file(path: Path, topics: list[str] | None, start_ns: int | None, end_n
     with open(path, "rb") as f:
         if _has_closing_magic(f):
             try:
-                reader = make_reader(f)
+                reader = make_reader(f, validate_crcs=True)  # a damaged chunk: damaged_log
                 summary = reader.get_summary()
             except (McapError, ValueError) as exc:
                 logger.warning("%s: unreadable summary (%r); reading linearly", path, exc)
                 summary = None
             if summary is not None:
                 status.complete = True
-                for _, channel, message in reader.iter_messages(
-                        topics=topics, log_time_order=True, **_bounds(start_ns, end_ns)):
+                messages = reader.iter_messages(topics=topics, log_time_order=True,
+                                                **_bounds(start_ns, end_ns))
+                while True:
+                    try:
+                        _, channel, message = next(messages)
+                    except StopIteration:
+                        return
+                    except LOG_DAMAGE as exc:  # a complete file damaged in the middle
+                        raise damaged_log(path, exc) from None
                     status.messages += 1
                     status.topics[channel.topic] += 1
                     yield message.log_time, channel.topic, message.data
-                return
         # cut short (killed writer), or no usable summary: linear read, then log-time order
         channels: dict[int, Channel] = {}
         found = []

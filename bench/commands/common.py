@@ -146,9 +146,28 @@ def _probe_dir(option: str, shown: str | Path, folder: Path) -> None:
     os.unlink(name)
 
 
+def _resolved(shown: str, path: str | Path) -> Path:
+    """``path`` resolved (symlinks and ``..`` followed); SpecError naming ``shown`` when the
+    system refuses the name (a component over 255 bytes: "file name too long")."""
+    try:
+        return Path(path).resolve()
+    except OSError as exc:
+        raise SpecError(f"{shown}: {_problem(exc)}") from None
+
+
 def _check_one(out: Output) -> None:
+    try:
+        _check_path(out)
+    except OSError as exc:  # a name the system refuses (too long, a loop of links): one line
+        raise SpecError(f"{out.option} {out.path}: {_problem(exc)}") from None
+
+
+def _check_path(out: Output) -> None:
     path = Path(out.path)
     shown = out.path
+    if path.is_symlink() and not path.exists():  # written through, it fails late or elsewhere
+        raise SpecError(f"{out.option} {shown}: a symbolic link to {os.readlink(path)}, which "
+                        "does not exist")
     if out.kind == "file":
         if out.suffixes and path.suffix.lower() not in out.suffixes:
             ext = f"unknown extension '{path.suffix}'" if path.suffix else "no extension"
@@ -181,10 +200,10 @@ def check_outputs(outputs: Iterable[Output], inputs: Iterable[str | Path] = ()) 
     SpecError (one line, naming the option) otherwise.
     """
     outputs = [o for o in outputs if o.path not in (None, "")]
-    given = [(str(p), Path(p).resolve()) for p in inputs if p not in (None, "")]
+    given = [(str(p), _resolved(str(p), p)) for p in inputs if p not in (None, "")]
     seen: dict[Path, str] = {}
     for out in outputs:
-        base = Path(out.path).resolve()
+        base = _resolved(f"{out.option} {out.path}", out.path)
         written = [base] + [base / name for name in out.writes]
         for shown, resolved in given:
             if resolved in written:

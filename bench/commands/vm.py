@@ -11,9 +11,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.commands.common import after_dashes, wait_seconds
+from bench.commands.common import Output, after_dashes, check_outputs, wait_seconds
 from bench.guest import guest
 from dbc.errors import SpecError
+from plant_emulator.params import mem_total_mb
 
 EXAMPLE = "bench vm -- .venv/bin/python -m pytest -m vcan tests/vcan -q"
 
@@ -48,6 +49,12 @@ def run(args: argparse.Namespace) -> int:
         raise SpecError(f"give the command to run after --, e.g. {EXAMPLE}")
     if args.mem < 256:
         raise SpecError(f"--mem is in MiB and needs at least 256, not {args.mem}")
+    total = mem_total_mb()
+    if args.mem > total:
+        raise SpecError(f"--mem {args.mem} MiB is more than this host has ({total:.0f} MiB "
+                        "MemTotal)")
+    if args.out is not None:  # a file, a read-only folder: one line before any guest is built
+        check_outputs([Output("--out", args.out, "dir")])
     try:
         return guest.run(command, timeout_s=args.timeout, mem_mb=args.mem, out_dir=args.out,
                          prewarm_commands=args.prewarm)

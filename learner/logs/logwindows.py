@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from array import array
 from collections import Counter
 from dataclasses import dataclass, field
@@ -23,7 +24,7 @@ import numpy as np
 from dbc.database import MODE_PROTECTION, MODE_SAFE_LAW, PLANT_MODES
 from dbc.errors import SpecError
 from dbc.mcap_format import MAGIC, rotated_files, topic_for
-from dbc.mcap_reader import FileStatus, iter_messages, read_metadata
+from dbc.mcap_reader import LOG_DAMAGE, FileStatus, damaged_log, iter_messages, read_metadata
 from dbc.ticks import at_or_after, at_or_before
 from learner.logs.mcap_columns import read_columns
 from plant_emulator.kernels import F_OVERSPEED, F_OVERVOLTAGE
@@ -95,8 +96,10 @@ def apply_gain(u: np.ndarray, gain: tuple[np.ndarray, np.ndarray] | None, dt_s: 
 
 
 def _check_mcap(path: Path) -> None:
-    if not path.exists():
-        raise SpecError(f"log {path}: no such file")
+    try:
+        os.stat(path)
+    except OSError as exc:  # missing, or a name the system refuses (a component over 255 bytes)
+        raise SpecError(f"log {path}: {(exc.strerror or str(exc)).lower()}") from None
     if path.is_dir():
         raise SpecError(f"log {path}: is a directory, expected an MCAP file")
     try:
@@ -210,6 +213,7 @@ def read_run(files: list[Path]) -> LoggedRun:
             c.extend([modes[v] if isinstance(v, str) else v for v in (d[key] for d in docs)])
 
     complete = []
+    path = files[0]
     try:
         for path in files:
             columns = read_columns(path, list(names))
@@ -223,7 +227,11 @@ def read_run(files: list[Path]) -> LoggedRun:
                 add(names[topic], [t_ns], [json.loads(data)])
             complete.append(statuses[0].complete)
     except OSError as exc:
-        raise SpecError(f"log {files[0]}: cannot read it ({exc.strerror})") from None
+        raise SpecError(f"log {path}: cannot read it ({exc.strerror})") from None
+    except SpecError:
+        raise
+    except LOG_DAMAGE as exc:  # a complete file damaged in the middle: one line naming it
+        raise damaged_log(path, exc) from None
     arrays = {}
     for name, col in cols.items():
         ns = np.frombuffer(col[0], dtype=np.int64)

@@ -4,13 +4,15 @@ indexes (learner.logs.logwindows.read_run's fast path; docs/learning.md "Relearn
 :func:`read_columns` gives, per wanted topic, the log times [ns, int64] and the decoded JSON
 payloads, in log-time order (ties in file order, as dbc.mcap_reader's). A file without a usable
 summary (cut short by a killed recorder), with a compression other than zstd, lz4 or none, or
-without message indexes gives None: the caller reads it with dbc.mcap_reader. How the indexes
+without message indexes gives None: the caller reads it with dbc.mcap_reader. A chunk whose CRC
+or compression is damaged raises one of dbc.mcap_reader.LOG_DAMAGE. How the indexes
 are read, and why: docs/learning.md "Decisions", "Reading MCAP logs as columns"."""
 
 from __future__ import annotations
 
 import json
 import struct
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -83,10 +85,13 @@ def read_columns(path: str | Path, topics: list[str]) -> dict[str, tuple[np.ndar
             record = f.read(ci.chunk_length)
             # Chunk: start, end time, uncompressed size (u64 x3), crc (u32), compression string
             # (u32 length + bytes), records (u64 length + bytes)
+            crc = struct.unpack_from("<I", record, RECORD_HEAD + 3 * 8)[0]
             at = RECORD_HEAD + 3 * 8 + 4
             at += 4 + struct.unpack_from("<I", record, at)[0]
             n = _U64.unpack_from(record, at)[0]
             data = decompress(memoryview(record)[at + 8:at + 8 + n], ci.uncompressed_size)
+            if crc and zlib.crc32(data) != crc:  # 0: the writer computed none
+                raise McapError(f"chunk at offset {ci.chunk_start_offset}: CRC mismatch")
             base = ci.chunk_start_offset + ci.chunk_length
             for cid, off in wanted.items():
                 pairs = _index_pairs(index_bytes[off - base:])
