@@ -19,7 +19,6 @@ from tqdm import tqdm
 
 from bench.orchestration.nodes import run_scenario
 from bench.orchestration.probe import probe_bus
-from bench.orchestration.result import rel_diff
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from controller.thetas import shipped_theta_path
@@ -28,6 +27,7 @@ from dbc.errors import SpecError
 from dbc.mcap_reader import read_decoded
 from dbc.ticks import unwrap_sequence
 from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w
+from plant_emulator.ratios import rel_diff
 
 
 @dataclass(frozen=True)

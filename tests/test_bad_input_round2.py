@@ -195,7 +195,7 @@ def test_a_heldout_too_short_to_score_is_refused_up_front(verb, tmp_path, capsys
 
 def test_a_gain_against_no_energy_is_null_not_a_skip():
     from bench.fleet.fleet_report import percent
-    from bench.orchestration.result import rel_diff
+    from plant_emulator.ratios import rel_diff
 
     assert rel_diff(0.0, 0.0) == 0.0 and rel_diff(5.0, 0.0) is None
     assert rel_diff(1.01, 1.0) == pytest.approx(0.01)

@@ -150,3 +150,50 @@ def test_unreachable_ray_address_fails_at_once(grid, tmp_path, cli):
     status, out, err = cli("sweep", "--grid", str(grid), "--out", str(tmp_path / "out"),
                            "--ray-address", "127.0.0.1:9")
     assert status == 2 and "--ray-address needs --engine ray" in err
+
+
+def test_a_kw2_of_0_j_gives_ratios_without_dividing_by_0(tmp_path, capsys):
+    """A wind below cut-in: every controller delivers 0 J; the ratios are 1 (0 J against 0 J),
+    summary.json is strict JSON, no ZeroDivisionError (main: a traceback in the figure)."""
+    from tests.conftest import run_cli
+
+    grid = tmp_path / "g.toml"
+    grid.write_text('controllers = ["kw2", "mppt1"]\nwinds = ["step:0"]\nseeds = [1]\n'
+                    'duration_s = 2\n')
+    status, out, err = run_cli(["sweep", "--grid", str(grid), "--out", str(tmp_path / "D"),
+                                "--no-progress", "--workers", "1"], capsys)
+    assert status == 0, err
+    doc = json.loads((tmp_path / "D" / "summary.json").read_text(),
+                     parse_constant=lambda c: pytest.fail(f"{c} in summary.json"))
+    assert [g["vs_kw2_mean"] for g in doc["groups"]] == [1.0, 1.0]
+
+
+def test_a_ratio_against_kw2s_0_j_is_null_with_a_note(tmp_path, monkeypatch):
+    import learner.campaigns.sweep_report as report
+
+    def row(controller, energy):
+        return {"controller_spec": controller, "plant": "", "wind": "step:3", "seed": 1,
+                "energy_elec_J": energy, "efficiency_elec": 0.1, "faults": [], "task_s": 0.1}
+
+    monkeypatch.setattr(report, "table_rows", lambda out: iter([row("kw2", 0.0),
+                                                                row("mpc", 5.0)]))
+    groups = report.summarise(tmp_path, {"wall_s": 1.0, "ran": 2})["groups"]
+    assert groups[0]["vs_kw2_mean"] == 1.0 and groups[0]["vs_kw2_note"] is None
+    assert groups[1]["vs_kw2_mean"] is None and groups[1]["vs_kw2_min"] is None
+    assert groups[1]["vs_kw2_note"] == "kw2 delivered 0 J on 1 of 1 scenarios: no ratio against 0 J"
+
+
+def test_a_grid_too_large_for_memory_is_refused_before_its_rows_are_built(tmp_path, capsys):
+    """4e9 rollouts grew to 24 GB and were OOM-killed; now one line, exit 2, in a second."""
+    from tests.conftest import run_cli
+
+    knob = ", ".join(f"{0.6 + i * 0.0008:.4f}" for i in range(1000))
+    grid = tmp_path / "g.toml"
+    grid.write_text(f'controllers = ["kw2", "mppt1"]\nwinds = ["step:8", "step:9"]\n'
+                    f'seeds = {list(range(1000, 3000))}\n[plant]\ncp_amp = [{knob}]\n'
+                    f'friction = [{knob[:len(knob) // 2].rsplit(",", 1)[0]}]\n')
+    status, out, err = run_cli(["sweep", "--grid", str(grid), "--out", str(tmp_path / "D")],
+                               capsys)
+    assert status == 2 and len(err.splitlines()) == 1, err
+    assert "rollouts needs about" in err and "of memory" in err
+    assert not (tmp_path / "D").exists()

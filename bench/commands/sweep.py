@@ -75,8 +75,9 @@ def run(args: argparse.Namespace) -> int:
           f"{engine.name} with {t['slots']} slot(s), {t['skipped']} already there); wall "
           f"{t['wall_s']:.1f} s, rollouts {t['task_s']:.1f} s in their workers")
     for g in summary["groups"]:
-        ratio = "" if g["vs_kw2_mean"] is None else (f", vs kw2 {g['vs_kw2_mean']:.4f} "
-                                                     f"(min {g['vs_kw2_min']:.4f})")
+        ratio = (f", vs kw2 n/a ({g['vs_kw2_note']})" if g.get("vs_kw2_note") else
+                 "" if g["vs_kw2_mean"] is None else (f", vs kw2 {g['vs_kw2_mean']:.4f} "
+                                                      f"(min {g['vs_kw2_min']:.4f})"))
         print(f"sweep: {g['controller']} on {g['plant']}: {g['rollouts']} rollouts, mean E_elec "
               f"{g['energy_elec_J_mean']:.0f} J{ratio}, {g['with_faults']} with faults")
     print(f"sweep: summary {out / 'summary.md'}, figure {out / 'sweep.png'}")

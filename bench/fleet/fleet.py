@@ -17,13 +17,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bench.commands.common import with_flags  # a turbine's error, as the CLI says it
-from bench.orchestration.result import rel_diff
 from dbc.errors import SpecError
 from learner.engine.engine import Engine, LocalPool, using
 from learner.relearn.relearn import RelearnConfig, relearn
 from learner.sim.simulator import Scenario
 from learner.twin.twin import Twin
 from plant_emulator.params import PlantParams
+from plant_emulator.ratios import rel_diff
 
 HELDOUT_WINDS = ("dryden:seed=1500",)   # docs/learning.md's held-out wind of the aged rotors
 LOG_GLOB = "*.mcap"

@@ -45,14 +45,6 @@ def supervise(supervisor: type, spec: BenchSpec, bus: BusConfig, faults: list[Fa
     return bench_result(spec, plant_rep, others, wall_total, bus_json, interrupted)
 
 
-def rel_diff(value: float, reference: float) -> float | None:
-    """value / reference - 1, the bus-vs-offline figure; 0.0 when both are equal (0 J against
-    0 J: a run too short to produce energy) and None (JSON null) when only the reference is 0."""
-    if value == reference:
-        return 0.0
-    return value / reference - 1.0 if reference != 0 else None
-
-
 def bench_result(spec: BenchSpec, plant_rep: dict, others: list[dict], wall_total: float,
                  bus_json: dict, interrupted: bool) -> dict:
     """The --json object from the plant's report and the other nodes' (and supervisor's)."""

@@ -15,7 +15,6 @@ import math
 import time
 
 from bench.orchestration.nodes import run_scenario
-from bench.orchestration.result import rel_diff
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from bench.soak.soak_faults import command_accounting, fault_plan, fault_recovery
@@ -24,6 +23,7 @@ from controller.specs import C_PREFIX, c_inner_spec, parse_controller
 from dbc.errors import SpecError
 from dbc.protocol import LOCKSTEP_TIMEOUT_S
 from plant_emulator.params import RUN_MB_PER_SIM_HOUR, PlantParams, check_memory
+from plant_emulator.ratios import rel_diff
 from plant_emulator.winds.wind import parse_wind
 
 # ---- inputs ------------------------------------------------------------------------------------

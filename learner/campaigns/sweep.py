@@ -14,6 +14,7 @@ import csv
 import io
 import itertools
 import json
+import math
 import os
 import socket
 import time
@@ -28,7 +29,13 @@ from controller.specs import parse_controller
 from dbc.errors import SpecError
 from learner.engine.engine import Engine
 from learner.sim.simulator import Scenario
-from plant_emulator.params import KNOB_RANGES, PlantParams, check_duration, check_seed
+from plant_emulator.params import (
+    KNOB_RANGES,
+    PlantParams,
+    check_duration,
+    check_memory,
+    check_seed,
+)
 from plant_emulator.winds.wind import parse_wind
 
 GRID_KEYS = {"controllers": "a list of controller specs", "winds": "a list of wind specs",
@@ -41,6 +48,9 @@ METRICS = ("duration_s", "energy_star_J", "energy_aero_J", "energy_elec_J", "eff
            "power_deficit_sq_W2s", "controller")
 COLUMNS = ("row", *KEY_COLUMNS, "noise", *METRICS, "task_s", "worker")
 TABLE = "table.csv"
+# memory per rollout row while a sweep holds them: its grid row, its key in the table read back,
+# its parsed row (22 columns) in the summary; an upper estimate
+ROW_BYTES = 4096
 GRID_FILE = "grid.json"
 
 
@@ -76,9 +86,18 @@ def _list(doc: dict, key: str, where: str, kind: type) -> list:
     return value
 
 
-def _plants(table: object, where: str) -> list[str]:
-    """The knob texts of the cross product of a [plant] table, knobs in KNOB_RANGES order."""
+def check_rows(rows: int, where: str) -> None:
+    """SpecError unless a grid of ``rows`` rollouts fits in memory (ROW_BYTES each, within
+    MEMORY_SHARE of MemAvailable): checked before any list of them is built."""
+    check_memory(rows * ROW_BYTES / 2**20, f"{where}: a grid of {rows:,} rollouts",
+                 f"about {ROW_BYTES} bytes per row while the grid and its table are held")
+
+
+def _plants(table: object, where: str, others: int) -> list[str]:
+    """The knob texts of the cross product of a [plant] table, knobs in KNOB_RANGES order;
+    ``others``: rollouts per plant (controllers x winds x seeds), for :func:`check_rows`."""
     if table is None:
+        check_rows(others, where)
         return [""]
     if not isinstance(table, dict):
         raise SpecError(f"{where}: 'plant' must be a table of knob = [values]")
@@ -91,6 +110,7 @@ def _plants(table: object, where: str) -> list[str]:
                            for v in values)):
             raise SpecError(f"{where}: plant knob '{knob}' must be a non-empty list of numbers")
     knobs = [k for k in KNOB_RANGES if k in table]
+    check_rows(others * math.prod(len(table[k]) for k in knobs), where)
     texts = [",".join(f"{k}={float(v):g}" for k, v in zip(knobs, combo))
              for combo in itertools.product(*(table[k] for k in knobs))]
     for text in texts:
@@ -124,7 +144,8 @@ def load_grid(path: str | Path) -> Grid:
         parse_controller(spec)
     for spec in winds:
         parse_wind(spec)
-    return Grid(controllers, winds, seeds, _plants(doc.get("plant"), where),
+    plants = _plants(doc.get("plant"), where, len(controllers) * len(winds) * len(seeds))
+    return Grid(controllers, winds, seeds, plants,
                 check_duration(float(duration)), noise)
 
 

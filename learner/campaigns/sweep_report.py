@@ -2,8 +2,9 @@
 
 Per controller and plant: the rollouts, the mean E_elec [J] and efficiency_elec, the rollouts
 with a fault, and, when the grid has kw2, E_elec / kw2's on the same wind, seed and plant (mean
-and min). The figure shows that ratio (else efficiency_elec) per controller and plant, and the
-rollouts' cost in their workers (task_s) beside the sweep's wall time per rollout.
+and min; null with a note when kw2 delivered 0 J, plant_emulator.ratios). The figure shows
+that ratio (else efficiency_elec) per controller and plant, and the rollouts' cost in their
+workers (task_s) beside the sweep's wall time per rollout.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from learner.campaigns.sweep import table_rows
+from plant_emulator.ratios import ratio
 
 REFERENCE = "kw2"
 
@@ -30,14 +32,18 @@ def summarise(out: Path, run: dict) -> dict:
         groups[(r["controller_spec"], r["plant"])].append(r)
     table = []
     for (controller, plant), rs in groups.items():
-        ratios = [r["energy_elec_J"] / kw2[k] for r in rs
-                  if (k := (r["wind"], r["seed"], r["plant"])) in kw2 and kw2[k] > 0]
+        ratios = [ratio(r["energy_elec_J"], kw2[k]) for r in rs
+                  if (k := (r["wind"], r["seed"], r["plant"])) in kw2]
+        undefined = sum(x is None for x in ratios)  # E_elec > 0 against kw2's 0 J
+        ok = ratios and not undefined
         table.append({"controller": controller, "plant": plant or "nominal", "rollouts": len(rs),
                       "energy_elec_J_mean": float(np.mean([r["energy_elec_J"] for r in rs])),
                       "efficiency_elec_mean": float(np.mean([r["efficiency_elec"] for r in rs])),
                       "with_faults": sum(1 for r in rs if r["faults"]),
-                      "vs_kw2_mean": float(np.mean(ratios)) if ratios else None,
-                      "vs_kw2_min": float(np.min(ratios)) if ratios else None})
+                      "vs_kw2_mean": float(np.mean(ratios)) if ok else None,
+                      "vs_kw2_min": float(np.min(ratios)) if ok else None,
+                      "vs_kw2_note": (f"kw2 delivered 0 J on {undefined} of {len(ratios)} "
+                                      "scenarios: no ratio against 0 J") if undefined else None})
     task = np.array([r["task_s"] for r in rows])
     timing = dict(run, task_s_mean=float(task.mean()) if len(task) else None,
                   wall_per_row_s=run["wall_s"] / run["ran"] if run["ran"] else None)
@@ -62,6 +68,8 @@ def write_summary(out: Path, summary: dict, command: str) -> None:
         lines.append(f"| {g['controller']} | {g['plant']} | {g['rollouts']} | "
                      f"{g['energy_elec_J_mean']:.0f} | {g['efficiency_elec_mean']:.4f} | "
                      f"{ratio[0]} | {ratio[1]} | {g['with_faults']} |")
+    lines += [f"\n{g['controller']} on {g['plant']}: {g['vs_kw2_note']}." for g in summary["groups"]
+              if g.get("vs_kw2_note")]
     lines += ["", "![sweep](sweep.png)", ""]
     (out / "summary.md").write_text("\n".join(lines))
     (out / "sweep.png").write_bytes(_figure(out, summary))
@@ -84,8 +92,9 @@ def _figure(out: Path, summary: dict) -> bytes:
         key = (r["wind"], r["seed"], r["plant"])
         if use_ratio and key not in kw2:
             continue
-        value = r["energy_elec_J"] / kw2[key] if use_ratio else r["efficiency_elec"]
-        data[f"{r['controller_spec']}\n{r['plant'] or 'nominal'}"].append(value)
+        value = ratio(r["energy_elec_J"], kw2[key]) if use_ratio else r["efficiency_elec"]
+        if value is not None:  # no ratio against kw2's 0 J
+            data[f"{r['controller_spec']}\n{r['plant'] or 'nominal'}"].append(value)
     fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8),
                                       gridspec_kw={"width_ratios": [2.2, 1]})
     labels = list(data)
