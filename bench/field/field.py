@@ -127,6 +127,7 @@ def check_field(cfg: FieldConfig) -> Plan:
         raise SpecError(f"--rounds must be >= 1, got {cfg.rounds}")
     check_duration(cfg.round_s, "--round-minutes")
     check_heldout_s(cfg.heldout_s, "--heldout-duration")
+    check_duration(cfg.window_s, "--window")  # a window is one rollout (1e308: no round(inf))
     if abs(cfg.window_s / DT_TICK_S - round(cfg.window_s / DT_TICK_S)) > 1e-6:
         raise SpecError("--window must be a whole number of 10 ms control ticks")
     if cfg.window_s > cfg.round_s:
