@@ -18,7 +18,6 @@ import numpy as np
 
 from bench.orchestration.nodes import run_scenario
 from bench.orchestration.probe import probe_bus
-from bench.orchestration.result import rel_diff
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from controller.thetas import shipped_theta_path
@@ -29,6 +28,7 @@ from dbc.ticks import unwrap_sequence
 from learner.progress import progress_bar
 from learner.sim.scores import vs_oracle
 from plant_emulator.params import LAMBDA_STAR, PlantParams, p_star_w
+from plant_emulator.ratios import rel_diff
 
 
 @dataclass(frozen=True)

@@ -19,11 +19,12 @@ from pathlib import Path
 
 from bench.commands.output_lock import locked
 from dbc.errors import SpecError, output_problem
-from plant_emulator.params import PlantParams, check_seed
+from plant_emulator.params import PlantParams, check_duration, check_seed
 
 
-def positive_number(unit: str):
-    """An argparse type: a finite number > 0 of ``unit`` (e.g. "s", "simulated hours")."""
+def positive_number(unit: str, most: float | None = None):
+    """An argparse type: a finite number > 0 of ``unit`` (e.g. "s", "simulated hours"), at most
+    ``most`` if given."""
 
     def parse(text: str) -> float:
         try:
@@ -32,12 +33,29 @@ def positive_number(unit: str):
             raise argparse.ArgumentTypeError(f"'{text}' is not a number ({unit})") from None
         if not math.isfinite(value) or value <= 0:
             raise argparse.ArgumentTypeError(f"must be > 0 {unit}, got {text}")
+        if most is not None and value > most:
+            raise argparse.ArgumentTypeError(f"must be at most {most:g} {unit}, got {text}")
         return value
 
     return parse
 
 
 positive_seconds = positive_number("s")
+# a wall-clock wait (--lockstep-timeout, --wait, --timeout): at most a day, far below what the
+# clocks and timers beneath take (threading.TIMEOUT_MAX, time_t), so it never overflows there
+WAIT_MAX_S = 86_400.0
+wait_seconds = positive_number("s", most=WAIT_MAX_S)
+
+
+def simulated_minutes(text: str) -> float:
+    """An argparse type: simulated minutes, a finite number > 0 whose run fits in memory
+    (plant_emulator.params.check_duration), named in minutes (1e308 minutes is no inf seconds)."""
+    value = positive_number("simulated minutes")(text)
+    try:
+        check_duration(value, "a run of", unit="min")
+    except SpecError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return value
 
 
 def seed_number(text: str) -> int:
@@ -107,8 +125,31 @@ def spec_files(*specs: str | None) -> list[str]:
     return files
 
 
+def _problem(exc: OSError) -> str:
+    return (exc.strerror or str(exc)).lower()
+
+
+def _resolved(shown: str, path: str | Path) -> Path:
+    """``path`` resolved (symlinks and ``..`` followed); SpecError naming ``shown`` when the
+    system refuses the name (a component over 255 bytes: "file name too long")."""
+    try:
+        return Path(path).resolve()
+    except OSError as exc:
+        raise SpecError(f"{shown}: {_problem(exc)}") from None
+
+
 def _check_one(out: Output) -> None:
+    try:
+        _check_path(out)
+    except OSError as exc:  # a name the system refuses (too long, a loop of links): one line
+        raise SpecError(f"{out.option} {out.path}: {_problem(exc)}") from None
+
+
+def _check_path(out: Output) -> None:
     path = Path(out.path)
+    if path.is_symlink() and not path.exists():  # written through, it fails late or elsewhere
+        raise SpecError(f"{out.option} {out.path}: a symbolic link to {os.readlink(path)}, which "
+                        "does not exist")
     if out.kind == "file" and out.suffixes and path.suffix.lower() not in out.suffixes:
         ext = f"unknown extension '{path.suffix}'" if path.suffix else "no extension"
         raise SpecError(f"{out.option} {out.path}: {ext} (use {' or '.join(out.suffixes)})")
@@ -128,10 +169,10 @@ def check_outputs(outputs: Iterable[Output], inputs: Iterable[str | Path] = ()) 
     SpecError (one line, naming the option) otherwise.
     """
     outputs = [o for o in outputs if o.path not in (None, "")]
-    given = [(str(p), Path(p).resolve()) for p in inputs if p not in (None, "")]
+    given = [(str(p), _resolved(str(p), p)) for p in inputs if p not in (None, "")]
     seen: dict[Path, str] = {}
     for out in outputs:
-        base = Path(out.path).resolve()
+        base = _resolved(f"{out.option} {out.path}", out.path)
         written = [base] + [base / name for name in out.writes]
         for shown, resolved in given:
             if resolved in written:

@@ -15,9 +15,10 @@ import argparse
 from bench.commands.common import (
     Output,
     positive_int,
-    positive_number,
     positive_seconds,
     seed_number,
+    simulated_minutes,
+    wait_seconds,
     writing,
 )
 from bench.commands.options import (
@@ -29,7 +30,6 @@ from bench.commands.options import (
 )
 from bench.live.live_address import listen_address
 
-positive_minutes = positive_number("simulated minutes")
 FIELD_SETTINGS = "bench.field.field:FieldConfig"
 
 
@@ -48,7 +48,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--rounds", type=int, default=_default("rounds"),
                    help="rounds (default %(default)s)")
-    p.add_argument("--round-minutes", type=positive_minutes, default=_default("round_s", 60.0),
+    p.add_argument("--round-minutes", type=simulated_minutes, default=_default("round_s", 60.0),
                    metavar="M", help="simulated minutes per round, rounded to 10 ms (default "
                                      "%(default)s)")
     p.add_argument("--wind", default=_default("wind"), metavar="SPEC",
@@ -68,7 +68,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--processes", type=positive_int, default=None,
                    help="relearning worker processes (default automatic)")
     add_bus_args(p, "python-can interface (default virtual)")
-    p.add_argument("--lockstep-timeout", type=positive_seconds,
+    p.add_argument("--lockstep-timeout", type=wait_seconds,
                    default=_default("lockstep_timeout_s"), metavar="S",
                    help="wall seconds the plant waits for a tick's command (default %(default)s)")
     add_live_args(p)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bench.commands.common import positive_seconds, print_metrics
+from bench.commands.common import print_metrics, wait_seconds
 from bench.commands.options import KEY_FILE_HELP, add_bus_args, add_key_file_arg
 
 
@@ -27,7 +27,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_key_file_arg(parser, KEY_FILE_HELP + "; none: the block goes unauthenticated")
     parser.add_argument("--version-check", action="store_true",
                         help="wait for CtrlStatus to report the pushed ParamVersion")
-    parser.add_argument("--wait", type=positive_seconds, default=2.0, metavar="S",
+    parser.add_argument("--wait", type=wait_seconds, default=2.0, metavar="S",
                         help="--version-check: wall seconds to wait (default 2)")
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
     parser.set_defaults(func=run)
@@ -35,7 +35,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bench.push import check_bus, load_block, push, succeeded, summary_line
-    from dbc.auth import KEY_ENV, key_file_from, load_key
+    from dbc.auth import KEY_ENV, key_file_from, load_key, pushed_file
     from dbc.bus import resolve_bus
 
     load_block(args.theta)  # bad input: one line, exit 2, before the bus is touched
@@ -43,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
     key = load_key(key_file) if key_file else None
     bus = resolve_bus(args.interface, args.channel)
     check_bus(bus, channel_given=bool(args.channel))
+    if key is not None:
+        pushed_file(key).read()  # a bad .pushed file: its one line comes before any notice
     if key is None:
         sys.stderr.write(f"bench push: no key (--key-file or {KEY_ENV}): the block goes "
                          "unauthenticated; a controller with a key rejects it (bad_tag)\n")

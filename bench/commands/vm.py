@@ -11,9 +11,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.commands.common import after_dashes, positive_seconds
+from bench.commands.common import Output, after_dashes, check_outputs, wait_seconds
 from bench.guest import guest
 from dbc.errors import SpecError
+from plant_emulator.params import mem_total_mb
 
 EXAMPLE = "bench vm -- .venv/bin/python -m pytest -m vcan tests/vcan -q"
 
@@ -25,7 +26,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=f"example: {EXAMPLE}",
     )
-    parser.add_argument("--timeout", type=positive_seconds, default=guest.DEFAULT_TIMEOUT_S, metavar="S",
+    parser.add_argument("--timeout", type=wait_seconds, default=guest.DEFAULT_TIMEOUT_S, metavar="S",
                         help="kill the guest after S seconds, boot included (default %(default)g)")
     parser.add_argument("--mem", type=int, default=guest.DEFAULT_MEM_MB, metavar="M",
                         help="guest memory in MiB (default %(default)d)")
@@ -48,6 +49,12 @@ def run(args: argparse.Namespace) -> int:
         raise SpecError(f"give the command to run after --, e.g. {EXAMPLE}")
     if args.mem < 256:
         raise SpecError(f"--mem is in MiB and needs at least 256, not {args.mem}")
+    total = mem_total_mb()
+    if args.mem > total:
+        raise SpecError(f"--mem {args.mem} MiB is more than this host has ({total:.0f} MiB "
+                        "MemTotal)")
+    if args.out is not None:  # a file, a read-only folder: one line before any guest is built
+        check_outputs([Output("--out", args.out, "dir")])
     try:
         return guest.run(command, timeout_s=args.timeout, mem_mb=args.mem, out_dir=args.out,
                          prewarm_commands=args.prewarm)

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bench.commands.common import with_flags  # a turbine's error, as the CLI says it
-from bench.orchestration.result import rel_diff
 from dbc.errors import SpecError
 from learner.engine.engine import Engine, LocalPool, using
 from controller.specs import theta_controller
@@ -26,6 +25,7 @@ from learner.sim.scores import check_heldout_s, heldout_energies
 from learner.sim.simulator import Scenario
 from learner.twin.twin import Twin
 from plant_emulator.params import PlantParams
+from plant_emulator.ratios import rel_diff
 from plant_emulator.winds.wind import parse_wind
 
 HELDOUT_WINDS = ("dryden:seed=1500",)   # docs/learning.md's held-out wind of the aged rotors

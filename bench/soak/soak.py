@@ -15,7 +15,6 @@ import math
 import time
 
 from bench.orchestration.nodes import run_scenario
-from bench.orchestration.result import rel_diff
 from bench.orchestration.runner import run_bench
 from bench.orchestration.spec import BenchSpec
 from bench.soak.soak_faults import command_accounting, fault_plan, fault_recovery
@@ -24,6 +23,7 @@ from controller.specs import C_PREFIX, c_inner_spec, parse_controller
 from dbc.errors import SpecError
 from dbc.protocol import LOCKSTEP_TIMEOUT_S
 from plant_emulator.params import RUN_MB_PER_SIM_HOUR, PlantParams, check_memory
+from plant_emulator.ratios import rel_diff
 from plant_emulator.winds.wind import parse_wind
 
 # ---- inputs ------------------------------------------------------------------------------------
@@ -41,6 +41,10 @@ def validate(hours: float, wind: str, controller: str, plant: str, threads: bool
     check_memory(hours * RUN_MB_PER_SIM_HOUR * (1 if threads else 3), f"--hours {hours:g}",
                  f"{RUN_MB_PER_SIM_HOUR:.0f} MB per simulated hour and scenario copy: the 1 ms "
                  "wind and its temporaries, noise draws")
+    period_s = PlantParams().dt_control_s  # checked here, before the bus notice and the bar
+    if round(hours * 3600.0 / period_s) < 1:
+        raise SpecError(f"--hours {hours:g} is shorter than one control period "
+                        f"({period_s * 1e3:g} ms)")
     parse_wind(wind)
     if threads or not controller.strip().startswith(C_PREFIX):
         parse_controller(controller)   # a C node spec on thread nodes: its one-line refusal

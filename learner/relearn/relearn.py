@@ -47,7 +47,7 @@ from learner.sim.scores import energy_J
 from learner.twin.identified import SE_LIMITS, identification_problems, per_run_fits
 from learner.twin.identify import identify
 from learner.twin.twin import PINNED_SE, Twin
-from plant_emulator.params import PlantParams
+from plant_emulator.params import PlantParams, check_duration
 
 GUARD_SEEDS = (201, 202, 203)
 RELEARN_TAG = 10          # chain c of a run with seed s uses default_rng([s, RELEARN_TAG, c])
@@ -113,6 +113,7 @@ def check_relearn_settings(window_s: float, iterations: int, chains: int,
     check_mh_settings(iterations, chains, step, q)
     if not (np.isfinite(window_s) and window_s >= MIN_WINDOW_S):
         raise SpecError(f"`window_s` must be >= {MIN_WINDOW_S:g} s of simulated time")
+    check_duration(window_s, "`window_s`")  # a window is one rollout: it must fit in memory
     if abs(window_s / DT_TICK_S - round(window_s / DT_TICK_S)) > 1e-6:
         raise SpecError("`window_s` must be a whole number of 10 ms control ticks")
     if max_windows is not None and max_windows < 1:
