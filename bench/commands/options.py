@@ -26,7 +26,8 @@ def add_scenario_args(parser: argparse.ArgumentParser, duration_default: float |
                         help="simulated seconds" + (f" (default {duration_default:g})"
                                                     if duration_default else ""))
     parser.add_argument("--plant", default="", metavar="K=V,...",
-                        help="variation knobs: cp_amp, tsr_scale, friction, inertia")
+                        help="variation knobs: cp_amp, tsr_scale, friction, inertia; "
+                             "omega0_rad_s, the start speed")
     parser.add_argument("--noise", choices=("on", "off"), default="on", help="sensor noise")
     parser.add_argument("--seed", type=seed_number, default=0, help="sensor-noise seed")
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout")

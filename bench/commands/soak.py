@@ -36,7 +36,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
     parser.add_argument("--plant", default="", metavar="K=V,...",
-                        help="variation knobs: cp_amp, tsr_scale, friction, inertia")
+                        help="variation knobs: cp_amp, tsr_scale, friction, inertia; "
+                             "omega0_rad_s, the start speed")
     parser.add_argument("--noise", choices=("on", "off"), default="on", help="sensor noise")
     parser.add_argument("--seed", type=seed_number, default=1,
                         help="sensor-noise seed (default 1)")
