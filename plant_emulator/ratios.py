@@ -15,6 +15,7 @@ def rel_diff(value: float, reference: float) -> float | None:
 
 def ratio(value: float, reference: float) -> float | None:
     """value / reference: 1.0 when both are equal (0 J against 0 J too), None when only the
-    reference is 0 (:func:`rel_diff` + 1)."""
-    diff = rel_diff(value, reference)
-    return None if diff is None else 1.0 + diff
+    reference is 0; the plain quotient otherwise, to the last bit (not :func:`rel_diff` + 1)."""
+    if value == reference:
+        return 1.0
+    return value / reference if reference != 0 else None
